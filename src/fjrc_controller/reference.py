@@ -1,0 +1,86 @@
+"""Joint reference q_d(t) with exact derivatives up to the 4th order.
+
+The reference is the quintic interpolating spline through joint positions at knot
+times, with velocity and acceleration given at both ends. A quintic interpolating
+spline is C4 and uniquely determined by those data, so the trajectory node (which
+builds it from IK samples) and the controller (which rebuilds it from the
+JointTrajectory message's positions, times and end velocities/accelerations) evaluate
+the very same function: the controller's q_d''' and q_d'''' (needed for h_d'') are exact
+derivatives of the reference it is given, without a non-standard message.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import BSpline, make_interp_spline
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """q_d and its time derivatives at one instant, each (n,), rad and rad/s^k."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    q3: np.ndarray
+    q4: np.ndarray
+
+
+class SplineReference:
+    """C4 joint reference over [0, duration]; held (zero derivatives) outside it."""
+
+    def __init__(
+        self,
+        times_s: np.ndarray,
+        positions_rad: np.ndarray,
+        start_velocity: np.ndarray | None = None,
+        start_acceleration: np.ndarray | None = None,
+        end_velocity: np.ndarray | None = None,
+        end_acceleration: np.ndarray | None = None,
+    ) -> None:
+        times_s = np.asarray(times_s, dtype=float)
+        positions_rad = np.asarray(positions_rad, dtype=float)
+        if times_s.ndim != 1 or times_s.size < 6:
+            raise ValueError(f"a quintic spline needs at least 6 knots, got {times_s.size}")
+        if positions_rad.shape != (times_s.size, positions_rad.shape[-1]):
+            raise ValueError(f"positions must be (knots, joints), got {positions_rad.shape}")
+        if not np.all(np.diff(times_s) > 0.0):
+            raise ValueError("knot times must be strictly increasing")
+        n = positions_rad.shape[1]
+        zero = np.zeros(n)
+
+        def pick(value: np.ndarray | None) -> np.ndarray:
+            return zero if value is None else np.asarray(value, dtype=float)
+
+        bc = (
+            [(1, pick(start_velocity)), (2, pick(start_acceleration))],
+            [(1, pick(end_velocity)), (2, pick(end_acceleration))],
+        )
+        self.t0 = float(times_s[0])
+        self.duration_s = float(times_s[-1] - times_s[0])
+        self.times_s = times_s - self.t0
+        self.positions_rad = positions_rad
+        self._spline: BSpline = make_interp_spline(self.times_s, positions_rad, k=5, bc_type=bc)
+        self._derivatives = [self._spline.derivative(k) for k in range(1, 5)]
+        self.end_velocity = pick(end_velocity)
+        self.end_acceleration = pick(end_acceleration)
+        self.start_velocity = pick(start_velocity)
+        self.start_acceleration = pick(start_acceleration)
+
+    @property
+    def n_joints(self) -> int:
+        return self.positions_rad.shape[1]
+
+    def sample(self, t: float) -> ReferenceSample:
+        """Reference at time ``t`` since its start; before 0 and after the end it holds."""
+        zero = np.zeros(self.n_joints)
+        if t <= 0.0:
+            return ReferenceSample(self.positions_rad[0].copy(), zero, zero, zero, zero.copy())
+        if t >= self.duration_s:
+            return ReferenceSample(self.positions_rad[-1].copy(), zero, zero, zero, zero.copy())
+        return ReferenceSample(
+            np.asarray(self._spline(t)),
+            *(np.asarray(d(t)) for d in self._derivatives),
+        )

@@ -1,0 +1,44 @@
+"""Stamps and durations <-> float seconds; /clock."""
+
+from __future__ import annotations
+
+import math
+
+from builtin_interfaces.msg import Duration, Time
+from rosgraph_msgs.msg import Clock
+
+from fjrc_msgs_bridge.errors import MessageRejected
+
+_NS = 1_000_000_000
+
+
+def nanoseconds_from_seconds(seconds: float) -> int:
+    if not math.isfinite(seconds) or seconds < 0.0:
+        raise ValueError(f"time must be finite and >= 0, got {seconds}")
+    return round(seconds * _NS)
+
+
+def time_msg(seconds: float) -> Time:
+    ns = nanoseconds_from_seconds(seconds)
+    return Time(sec=ns // _NS, nanosec=ns % _NS)
+
+
+def duration_msg(seconds: float) -> Duration:
+    ns = nanoseconds_from_seconds(seconds)
+    return Duration(sec=ns // _NS, nanosec=ns % _NS)
+
+
+def seconds_from_time(stamp: Time | Duration) -> float:
+    if stamp.nanosec >= _NS:
+        raise MessageRejected("stamp", f"nanosec {stamp.nanosec} >= 1e9")
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def nanoseconds_from_time(stamp: Time | Duration) -> int:
+    if stamp.nanosec >= _NS:
+        raise MessageRejected("stamp", f"nanosec {stamp.nanosec} >= 1e9")
+    return stamp.sec * _NS + stamp.nanosec
+
+
+def clock_msg(seconds: float) -> Clock:
+    return Clock(clock=time_msg(seconds))
