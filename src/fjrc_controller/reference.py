@@ -73,14 +73,22 @@ class SplineReference:
     def n_joints(self) -> int:
         return self.positions_rad.shape[1]
 
-    def sample(self, t: float) -> ReferenceSample:
-        """Reference at time ``t`` since its start; before 0 and after the end it holds."""
-        zero = np.zeros(self.n_joints)
-        if t <= 0.0:
-            return ReferenceSample(self.positions_rad[0].copy(), zero, zero, zero, zero.copy())
-        if t >= self.duration_s:
-            return ReferenceSample(self.positions_rad[-1].copy(), zero, zero, zero, zero.copy())
+    def sample_inside(self, t: float) -> ReferenceSample:
+        """The spline and its derivatives at ``t`` in [0, duration]."""
         return ReferenceSample(
             np.asarray(self._spline(t)),
             *(np.asarray(d(t)) for d in self._derivatives),
         )
+
+    def sample(self, t: float) -> ReferenceSample:
+        """Reference at time ``t`` since its start; before 0 and after the end it holds still.
+
+        Holding is exact only for a reference that starts and ends at rest, which is what
+        the trajectory node produces.
+        """
+        zero = np.zeros(self.n_joints)
+        if t <= 0.0:
+            return ReferenceSample(self.positions_rad[0].copy(), zero, zero.copy(), zero.copy(), zero.copy())
+        if t >= self.duration_s:
+            return ReferenceSample(self.positions_rad[-1].copy(), zero, zero.copy(), zero.copy(), zero.copy())
+        return self.sample_inside(t)

@@ -1,0 +1,83 @@
+"""How every fjrc node starts: default parameter files, parameters read and validated, spin.
+
+A node given no ``--params-file`` behaves like ``ros2 run`` with the package's own
+configuration: ``config/robot.yaml`` plus the node's file. ``-p name:=value`` overrides
+still apply on top. Parameters are declared from the files
+(``automatically_declare_parameters_from_overrides``) and handed as a flat mapping to the
+same validating constructors the cores use offline; a bad or unknown key stops the node
+before it creates any publisher, with the key named.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from fjrc_sim.config import ParameterError, config_dir
+
+
+class NodeStop(Exception):
+    """Raised from a callback to end the node: ``exit_code`` 0 for a normal end."""
+
+    def __init__(self, exit_code: int, reason: str) -> None:
+        super().__init__(reason)
+        self.exit_code = exit_code
+
+
+def default_parameter_files(node_file: str) -> list[Path]:
+    return [config_dir() / "robot.yaml", config_dir() / node_file]
+
+
+def with_default_parameter_files(args: Sequence[str], node_file: str) -> list[str]:
+    """Append ``--ros-args --params-file`` for our config unless the user gave any."""
+    args = list(args)
+    if "--params-file" in args:
+        return args
+    extra = []
+    for path in default_parameter_files(node_file):
+        extra += ["--params-file", str(path)]
+    if "--ros-args" in args:
+        i = args.index("--ros-args") + 1
+        return args[:i] + extra + args[i:]
+    return args + ["--ros-args"] + extra
+
+
+def node_parameters(node: Node) -> dict[str, Any]:
+    """All parameters of ``node`` as a flat ``{dotted.name: value}`` mapping."""
+    return {name: parameter.value for name, parameter in node._parameters.items()}
+
+
+def run_node(make_node: Callable[[], Node], node_file: str, argv: Sequence[str] | None = None) -> int:
+    """init, build the node, spin until Ctrl-C, shutdown or :class:`NodeStop`.
+
+    Returns the process exit code: 2 on bad parameters, the NodeStop's code otherwise.
+    """
+    args = with_default_parameter_files(sys.argv if argv is None else argv, node_file)
+    rclpy.init(args=args)
+    node = None
+    exit_code = 0
+    try:
+        node = make_node()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except ParameterError as error:
+        print(f"[fatal] invalid configuration: {error}", file=sys.stderr)
+        exit_code = 2
+    except NodeStop as stop:
+        level = "info" if stop.exit_code == 0 else "fatal"
+        print(f"[{level}] {stop}", file=sys.stderr)
+        exit_code = stop.exit_code
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return exit_code
