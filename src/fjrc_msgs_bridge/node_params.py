@@ -30,17 +30,18 @@ class NodeStop(Exception):
         self.exit_code = exit_code
 
 
-def default_parameter_files(node_file: str) -> list[Path]:
-    return [config_dir() / "robot.yaml", config_dir() / node_file]
+def default_parameter_files(node_files: Sequence[str]) -> list[Path]:
+    """``config/robot.yaml`` followed by the node's own files, in that order."""
+    return [config_dir() / "robot.yaml"] + [config_dir() / name for name in node_files]
 
 
-def with_default_parameter_files(args: Sequence[str], node_file: str) -> list[str]:
+def with_default_parameter_files(args: Sequence[str], node_files: Sequence[str]) -> list[str]:
     """Append ``--ros-args --params-file`` for our config unless the user gave any."""
     args = list(args)
     if "--params-file" in args:
         return args
     extra = []
-    for path in default_parameter_files(node_file):
+    for path in default_parameter_files(node_files):
         extra += ["--params-file", str(path)]
     if "--ros-args" in args:
         i = args.index("--ros-args") + 1
@@ -53,12 +54,12 @@ def node_parameters(node: Node) -> dict[str, Any]:
     return {name: parameter.value for name, parameter in node._parameters.items()}
 
 
-def run_node(make_node: Callable[[], Node], node_file: str, argv: Sequence[str] | None = None) -> int:
+def run_node(make_node: Callable[[], Node], node_files: Sequence[str], argv: Sequence[str] | None = None) -> int:
     """init, build the node, spin until Ctrl-C, shutdown or :class:`NodeStop`.
 
     Returns the process exit code: 2 on bad parameters, the NodeStop's code otherwise.
     """
-    args = with_default_parameter_files(sys.argv if argv is None else argv, node_file)
+    args = with_default_parameter_files(sys.argv if argv is None else argv, node_files)
     rclpy.init(args=args)
     node = None
     exit_code = 0
