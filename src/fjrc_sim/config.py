@@ -155,6 +155,13 @@ class ParameterReader:
             raise ParameterError(f"{self._source}: '{name}' has duplicate entries: {value!r}")
         return list(value)
 
+    def string_list(self, name: str, default: Iterable[str] | None = None) -> list[str]:
+        """A list of strings of any length (an empty list in YAML is read as such)."""
+        value = self._get(name, None if default is None else list(default))
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise ParameterError(f"{self._source}: '{name}' must be a list of strings, got {value!r}")
+        return list(value)
+
     def reject_unknown(self, allowed_prefixes: Iterable[str] = ()) -> None:
         prefixes = tuple(allowed_prefixes) + ("use_sim_time", "qos_overrides", "start_type_description_service")
         unknown = sorted(
