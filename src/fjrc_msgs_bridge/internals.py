@@ -1,0 +1,44 @@
+"""Controller internals on ``/effort_controller/internals`` as std_msgs/Float64MultiArray.
+
+Self-describing layout, so a bag can be read without this code:
+``layout.dim[0]``: label = the signal names joined by commas (e.g. ``e,s,tau_ct,...``),
+size = number of signals; ``layout.dim[1]``: label ``joint``, size = number of joints;
+``layout.data_offset`` = 1 and ``data[0]`` = the sim time (s) of the state the signals
+were computed from; then the signals row by row.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from fjrc_msgs_bridge.errors import MessageRejected
+
+
+def internals_msg(stamp_s: float, signals: Mapping[str, np.ndarray]) -> Float64MultiArray:
+    names = list(signals)
+    rows = np.vstack([np.asarray(signals[name], dtype=float) for name in names])
+    n_joints = rows.shape[1]
+    msg = Float64MultiArray()
+    msg.layout.dim = [
+        MultiArrayDimension(label=",".join(names), size=len(names), stride=len(names) * n_joints),
+        MultiArrayDimension(label="joint", size=n_joints, stride=n_joints),
+    ]
+    msg.layout.data_offset = 1
+    msg.data = [float(stamp_s)] + rows.ravel().tolist()
+    return msg
+
+
+def internals_from_msg(msg: Float64MultiArray) -> tuple[float, dict[str, np.ndarray]]:
+    dims = msg.layout.dim
+    if len(dims) != 2 or msg.layout.data_offset != 1:
+        raise MessageRejected("internals_layout", "expected 2 dimensions and data_offset 1")
+    names = dims[0].label.split(",")
+    n_signals, n_joints = dims[0].size, dims[1].size
+    data = np.asarray(msg.data, dtype=float)
+    if len(names) != n_signals or data.size != 1 + n_signals * n_joints:
+        raise MessageRejected("internals_layout", f"{data.size} values for {n_signals}x{n_joints} signals")
+    rows = data[1:].reshape(n_signals, n_joints)
+    return float(data[0]), {name: rows[i].copy() for i, name in enumerate(names)}
