@@ -73,6 +73,13 @@ class SplineReference:
     def n_joints(self) -> int:
         return self.positions_rad.shape[1]
 
+    def evaluate(self, times_s: np.ndarray, order: int = 0) -> np.ndarray:
+        """d^order q_d / dt^order at many times in [0, duration]: (N,) -> (N, n), rad/s^order."""
+        if not 0 <= order <= 4:
+            raise ValueError(f"the reference has derivatives of order 0..4, got {order}")
+        function = self._spline if order == 0 else self._derivatives[order - 1]
+        return np.asarray(function(np.asarray(times_s, dtype=float)))
+
     def sample_inside(self, t: float) -> ReferenceSample:
         """The spline and its derivatives at ``t`` in [0, duration]."""
         return ReferenceSample(
