@@ -1,0 +1,11 @@
+# The paper's stiffness uncertainty, softer side: every joint spring 30 % softer than modelled.
+fjrc_sim:
+  ros__parameters:
+    plant:
+      link_inertia_scale: 1.0
+      payload_mass_kg: 165.0
+      stiffness_scale: 0.7
+      damping_scale: 1.0
+fjrc_controller:
+  ros__parameters:
+    law: ct_hinf

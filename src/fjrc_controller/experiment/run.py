@@ -1,0 +1,265 @@
+"""``fjrc-run``: one closed-loop run of a scenario, recorded, measured and plotted.
+
+Starts the recorder, the simulator, the trajectory node and the controller as four
+processes, the way a user types ``ros2 run`` in four terminals (``--in-process``: the
+same nodes in one process and one executor), waits for the simulator to reach the end
+of the scenario, stops the others (SIGINT, then SIGTERM, then SIGKILL after timeouts),
+and writes ``metrics.json`` and the figures from the bag. Exit code: non-zero if any
+node failed or the run diverged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from fjrc_controller.experiment.scenario import Scenario, available_scenarios
+from fjrc_sim.config import ParameterError, config_dir
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    name: str  # ROS node name (the block in parameter files)
+    executable: str  # console script
+    factory: str  # "module:Class" for --in-process
+    parameter_files: tuple[str, ...]
+
+
+NODES = (
+    NodeSpec("fjrc_recorder", "fjrc-record", "fjrc_controller.recording.recorder_node:RecorderNode", ("recorder.yaml",)),
+    NodeSpec("fjrc_sim", "fjrc-sim", "fjrc_sim.node:SimulatorNode", ("simulator.yaml",)),
+    NodeSpec("fjrc_trajectory", "fjrc-trajectory", "fjrc_controller.trajectory_node:TrajectoryNode", ("trajectory.yaml",)),
+    NodeSpec(
+        "fjrc_controller", "fjrc-controller", "fjrc_controller.node:ControllerNode", ("lmi.yaml", "controller.yaml")
+    ),
+)
+SETTLE_AFTER_REFERENCE_S = 1.0
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    scenario: Scenario
+    law: str
+    out_dir: Path
+    duration_s: float
+    run_parameter_file: Path
+
+    @property
+    def bag_dir(self) -> Path:
+        return self.out_dir / "bag"
+
+    def ros_args(self, spec: NodeSpec) -> list[str]:
+        files = [config_dir() / "robot.yaml"] + [config_dir() / f for f in spec.parameter_files]
+        files += [self.scenario.path, self.run_parameter_file]
+        args = ["--ros-args"]
+        for path in files:
+            args += ["--params-file", str(path)]
+        return args
+
+
+def reference_duration_s(scenario: Scenario) -> float:
+    """Start delay + length of the planned reference, planned exactly as the trajectory node will."""
+    from fjrc_controller.trajectory import plan_reference
+    from fjrc_sim.config import ParameterReader, load_parameter_files
+    from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
+
+    files = [config_dir() / "robot.yaml", config_dir() / "trajectory.yaml", scenario.path]
+    params = load_parameter_files(files, "fjrc_trajectory")
+    read = ParameterReader(params, "fjrc_trajectory")
+    robot = FlexibleJointRobot.build(RobotDescription.from_parameters(read))
+    planned = plan_reference(read, robot)
+    return float(params.get("start_delay_s", 0.0)) + planned.reference.duration_s
+
+
+def plan_run(scenario_name: str, law: str | None, out_dir: Path, duration_s: float | None) -> RunPlan:
+    scenario = Scenario.load(scenario_name)
+    law = law or scenario.law
+    out_dir = out_dir.resolve()
+    if (out_dir / "bag").exists():
+        raise FileExistsError(f"{out_dir / 'bag'} exists: choose another --out or remove it")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if duration_s is None:
+        duration_s = reference_duration_s(scenario) + SETTLE_AFTER_REFERENCE_S
+    run_file = out_dir / "run_parameters.yaml"
+    run_file.write_text(
+        yaml.safe_dump(
+            {
+                "fjrc_recorder": {"ros__parameters": {"bag_path": str(out_dir / "bag")}},
+                "fjrc_sim": {"ros__parameters": {"duration_s": float(duration_s)}},
+                "fjrc_controller": {"ros__parameters": {"law": law}},
+            },
+            sort_keys=False,
+        )
+    )
+    return RunPlan(scenario, law, out_dir, float(duration_s), run_file)
+
+
+class _LoggedProcess:
+    """A node process whose output goes to ``<out>/logs/<node>.log`` and is scanned for a line."""
+
+    def __init__(self, spec: NodeSpec, args: list[str], log_path: Path, env: dict[str, str]) -> None:
+        executable = Path(sys.executable).with_name(spec.executable)
+        self.spec = spec
+        self.log_path = log_path
+        self._seen: list[str] = []
+        self._lock = threading.Lock()
+        self.process = subprocess.Popen(
+            [str(executable), *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env=env,
+            text=True,
+            start_new_session=True,
+        )
+        self._reader = threading.Thread(target=self._pump, daemon=True)
+        self._reader.start()
+
+    def _pump(self) -> None:
+        with self.log_path.open("w") as log:
+            for line in self.process.stdout:
+                log.write(line)
+                log.flush()
+                with self._lock:
+                    self._seen.append(line)
+
+    def wait_for_line(self, text: str, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                if any(text in line for line in self._seen):
+                    return True
+            if self.process.poll() is not None:
+                return False
+            time.sleep(0.02)
+        return False
+
+    def stop(self, grace_s: float = 10.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL; returns the exit code (negative: killed)."""
+        for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+            if self.process.poll() is not None:
+                break
+            self.process.send_signal(sig)
+            try:
+                self.process.wait(timeout=wait_s)
+            except subprocess.TimeoutExpired:
+                continue
+        self._reader.join(timeout=5.0)
+        return self.process.wait()
+
+
+def run_processes(plan: RunPlan, wall_timeout_s: float) -> dict[str, int]:
+    """The four nodes as separate processes; returns each node's exit code."""
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 200))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    logs = plan.out_dir / "logs"
+    logs.mkdir(exist_ok=True)
+    processes: dict[str, _LoggedProcess] = {}
+    codes: dict[str, int] = {}
+    try:
+        for spec in NODES:
+            processes[spec.name] = _LoggedProcess(spec, plan.ros_args(spec), logs / f"{spec.name}.log", env)
+            if spec.name == "fjrc_recorder" and not processes[spec.name].wait_for_line("recording to", 60.0):
+                raise RuntimeError(f"the recorder did not start: see {logs / 'fjrc_recorder.log'}")
+        simulator = processes["fjrc_sim"].process
+        try:
+            codes["fjrc_sim"] = simulator.wait(timeout=wall_timeout_s)
+        except subprocess.TimeoutExpired:
+            print(f"fjrc-run: the simulator did not finish within {wall_timeout_s:.0f} s of wall time", file=sys.stderr)
+            codes["fjrc_sim"] = processes["fjrc_sim"].stop()
+            codes["timeout"] = 1
+    finally:
+        # Controller and trajectory first, the recorder last, so it sees everything they sent.
+        for name in ("fjrc_controller", "fjrc_trajectory", "fjrc_sim", "fjrc_recorder"):
+            if name in processes:
+                code = processes[name].stop()
+                codes.setdefault(name, code)
+    return codes
+
+
+def run_in_process(plan: RunPlan) -> dict[str, int]:
+    """The same four nodes in this process, one SingleThreadedExecutor."""
+    import importlib
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from fjrc_msgs_bridge.node_params import NodeStop
+
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    nodes = []
+    codes = {spec.name: 0 for spec in NODES}
+    try:
+        for spec in NODES:
+            module, cls = spec.factory.split(":")
+            node_class = getattr(importlib.import_module(module), cls)
+            node = node_class(context=context, cli_args=plan.ros_args(spec))
+            nodes.append(node)
+            executor.add_node(node)
+        try:
+            executor.spin()
+        except NodeStop as stop:
+            codes["fjrc_sim"] = stop.exit_code
+            if stop.exit_code:
+                print(f"fjrc-run: {stop}", file=sys.stderr)
+    finally:
+        for node in reversed(nodes):
+            node.destroy_node()
+        executor.shutdown()
+        context.try_shutdown()
+    return codes
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="fjrc-run", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenario", default="nominal", help=f"one of {', '.join(available_scenarios())} or a YAML path")
+    parser.add_argument("--law", help="control law (default: the scenario's)")
+    parser.add_argument("--out", type=Path, help="output directory (default runs/<scenario>_<law>)")
+    parser.add_argument("--duration", type=float, help="sim seconds to run (default: the reference plus 1 s)")
+    parser.add_argument("--in-process", action="store_true", help="all nodes in this process, one executor")
+    parser.add_argument("--timeout", type=float, default=900.0, help="wall-time limit in s (default 900)")
+    parser.add_argument("--no-report", action="store_true", help="skip metrics and figures")
+    args = parser.parse_args(argv)
+    try:
+        scenario = Scenario.load(args.scenario)
+        law = args.law or scenario.law
+        out = args.out or Path("runs") / f"{scenario.name}_{law}"
+        plan = plan_run(args.scenario, law, out, args.duration)
+        if law == "ct_hinf":
+            from fjrc_controller.lmi import ensure_certificate
+
+            ensure_certificate()
+    except (ParameterError, FileExistsError) as error:
+        print(f"fjrc-run: {error}", file=sys.stderr)
+        return 2
+    print(f"fjrc-run: {plan.scenario.name} with {plan.law}, {plan.duration_s:.2f} s of sim time -> {plan.out_dir}")
+    started = time.monotonic()
+    codes = run_in_process(plan) if args.in_process else run_processes(plan, args.timeout)
+    wall_s = time.monotonic() - started
+    failed = {name: code for name, code in codes.items() if code != 0}
+    print(f"fjrc-run: nodes finished in {wall_s:.1f} s wall ({plan.duration_s / wall_s:.2f}x real time): {codes}")
+    status = {"exit_codes": codes, "wall_time_s": wall_s, "diverged": codes.get("fjrc_sim", 0) != 0}
+    (plan.out_dir / "run_status.json").write_text(json.dumps(status, indent=2))
+    if not args.no_report:
+        from fjrc_controller.experiment.metrics import write_run_results
+
+        metrics = write_run_results(plan.bag_dir, plan.out_dir, scenario=plan.scenario.name, law=plan.law, status=status)
+        print(json.dumps({k: metrics[k] for k in ("cartesian_error_rms_m", "cartesian_error_max_m")}, indent=None))
+    if failed:
+        print(f"fjrc-run: failed: {failed}", file=sys.stderr)
+        return 1
+    return 0
