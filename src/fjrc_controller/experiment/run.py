@@ -68,18 +68,16 @@ class RunPlan:
         return args
 
 
-def reference_duration_s(scenario: Scenario) -> float:
-    """Start delay + length of the planned reference, planned exactly as the trajectory node will."""
-    from fjrc_controller.trajectory import plan_reference
-    from fjrc_sim.config import ParameterReader, load_parameter_files
+def planned_reference(scenario: Scenario):
+    """The reference the trajectory node will publish in this scenario, planned offline."""
+    from fjrc_controller.trajectory import plan_from_files
+    from fjrc_sim.config import load_parameter_files
     from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
     files = [config_dir() / "robot.yaml", config_dir() / "trajectory.yaml", scenario.path]
-    params = load_parameter_files(files, "fjrc_trajectory")
-    read = ParameterReader(params, "fjrc_trajectory")
-    robot = FlexibleJointRobot.build(RobotDescription.from_parameters(read))
-    planned = plan_reference(read, robot)
-    return float(params.get("start_delay_s", 0.0)) + planned.reference.duration_s
+    robot = FlexibleJointRobot.build(RobotDescription.from_parameters(load_parameter_files(files, "fjrc_trajectory")))
+    start_delay_s = float(load_parameter_files(files, "fjrc_trajectory").get("start_delay_s", 0.0))
+    return plan_from_files(robot, files), start_delay_s
 
 
 def plan_run(scenario_name: str, law: str | None, out_dir: Path, duration_s: float | None) -> RunPlan:
@@ -89,14 +87,21 @@ def plan_run(scenario_name: str, law: str | None, out_dir: Path, duration_s: flo
     if (out_dir / "bag").exists():
         raise FileExistsError(f"{out_dir / 'bag'} exists: choose another --out or remove it")
     out_dir.mkdir(parents=True, exist_ok=True)
+    planned, start_delay_s = planned_reference(scenario)
     if duration_s is None:
-        duration_s = reference_duration_s(scenario) + SETTLE_AFTER_REFERENCE_S
+        duration_s = start_delay_s + planned.duration_s + SETTLE_AFTER_REFERENCE_S
     run_file = out_dir / "run_parameters.yaml"
     run_file.write_text(
         yaml.safe_dump(
             {
                 "fjrc_recorder": {"ros__parameters": {"bag_path": str(out_dir / "bag")}},
-                "fjrc_sim": {"ros__parameters": {"duration_s": float(duration_s)}},
+                "fjrc_sim": {
+                    "ros__parameters": {
+                        "duration_s": float(duration_s),
+                        # at rest where the reference starts, springs wound against gravity
+                        "initial_q_rad": planned.start_position_rad.tolist(),
+                    }
+                },
                 "fjrc_controller": {"ros__parameters": {"law": law}},
             },
             sort_keys=False,

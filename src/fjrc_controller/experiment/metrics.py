@@ -1,0 +1,113 @@
+"""Run metrics (``metrics.json``) and the single-run figures, from the bag alone."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fjrc_controller.experiment.series import RunSeries, load_run, tool_positions
+from fjrc_sim.config import config_dir, load_parameter_files
+from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
+
+
+def nominal_robot() -> FlexibleJointRobot:
+    params = load_parameter_files([config_dir() / "robot.yaml"], "fjrc_report")
+    return FlexibleJointRobot.build(RobotDescription.from_parameters(params))
+
+
+def tracking_errors(run: RunSeries, robot: FlexibleJointRobot) -> dict[str, np.ndarray]:
+    """Joint errors q_d - q (N, 6) and tool errors FK(q_d) - FK(q) (N, 3) at each state."""
+    q_desired = run.reference_at(run.t_s)
+    desired_tool = tool_positions(robot, q_desired)
+    actual_tool = tool_positions(robot, run.q)
+    return {
+        "joint": q_desired - run.q,
+        "tool": desired_tool - actual_tool,
+        "desired_tool": desired_tool,
+        "actual_tool": actual_tool,
+    }
+
+
+def compute_metrics(run: RunSeries, robot: FlexibleJointRobot, *, scenario: str, law: str) -> dict[str, Any]:
+    errors = tracking_errors(run, robot)
+    tool_norm = np.linalg.norm(errors["tool"], axis=1)
+    joint = errors["joint"]
+    rejected = {
+        f"{node}.{key}": int(value)
+        for node, values in run.counters.items()
+        for key, value in values.items()
+        if key.startswith("rejected")
+    }
+    metrics: dict[str, Any] = {
+        "scenario": scenario,
+        "law": law,
+        "duration_s": float(run.t_s[-1] - run.t_s[0]),
+        "cartesian_error_rms_m": float(np.sqrt(np.mean(tool_norm**2))),
+        "cartesian_error_max_m": float(tool_norm.max()),
+        "joint_error_rms_rad": np.sqrt(np.mean(joint**2, axis=0)).tolist(),
+        "joint_error_max_rad": np.abs(joint).max(axis=0).tolist(),
+        "torque_max_nm": (np.abs(run.command_nm).max(axis=0).tolist() if run.command_nm.size else [0.0] * 6),
+        "rejected_messages": int(sum(rejected.values())),
+        "rejected_by_kind": rejected,
+        "counters": run.counters,
+        "bag": str(run.bag),
+        "bag_damage": run.damage,
+        "samples": int(run.t_s.size),
+    }
+    if law == "ct_hinf":
+        from fjrc_controller.experiment.certificate_checks import certificate_metrics
+
+        metrics.update(certificate_metrics(run, robot))
+    return metrics
+
+
+def plot_run(run: RunSeries, robot: FlexibleJointRobot, out_dir: Path, title: str) -> list[Path]:
+    """Fig. 3 (tool error) and fig. 4 (joint errors) of one run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    errors = tracking_errors(run, robot)
+    t = run.t_s - run.reference_start_s
+    paths = []
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for i, axis in enumerate("xyz"):
+        ax.plot(t, errors["tool"][:, i] * 1e3, label=axis, lw=0.8)
+    ax.plot(t, np.linalg.norm(errors["tool"], axis=1) * 1e3, "k", label="|e|", lw=1.0)
+    ax.set(xlabel="time since reference start [s]", ylabel="tool position error [mm]", title=f"Fig. 3: {title}")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    paths.append(out_dir / "fig3_tool_error.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
+    for j, ax in enumerate(axes.ravel()):
+        ax.plot(t, errors["joint"][:, j] * 1e3, lw=0.8)
+        ax.set(ylabel=f"joint {j + 1} [mrad]")
+        ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set(xlabel="time since reference start [s]")
+    fig.suptitle(f"Fig. 4: joint angle errors, {title}")
+    fig.tight_layout()
+    paths.append(out_dir / "fig4_joint_errors.png")
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths
+
+
+def write_run_results(bag_dir: Path, out_dir: Path, *, scenario: str, law: str, status: dict | None = None) -> dict:
+    robot = nominal_robot()
+    run = load_run(bag_dir, robot.description)
+    metrics = compute_metrics(run, robot, scenario=scenario, law=law)
+    if status is not None:
+        metrics["diverged"] = bool(status.get("diverged", False))
+        metrics["exit_codes"] = status.get("exit_codes", {})
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    plot_run(run, robot, out_dir, f"{scenario}, {law}")
+    return metrics

@@ -1,0 +1,104 @@
+"""A recorded run as numpy arrays: what metrics and figures are computed from.
+
+Everything comes from the bag (states, commands, the reference as sent, controller
+internals, node counters) plus the nominal robot model of ``config/robot.yaml`` for
+forward kinematics, so a replayed or shared bag gives the same numbers and plots.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from rclpy.serialization import deserialize_message
+
+from fjrc_controller.recording.bag_reader import read_bag
+from fjrc_controller.recording.schema import message_class
+from fjrc_controller.reference import SplineReference
+from fjrc_msgs_bridge.diagnostics import counters_from_msg
+from fjrc_msgs_bridge.internals import internals_from_msg
+from fjrc_msgs_bridge.joint_state import JointStateDecoder
+from fjrc_msgs_bridge.trajectory import reference_from_msg
+from fjrc_sim.config import config_dir, load_parameter_files
+from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
+
+
+@dataclass
+class RunSeries:
+    bag: Path
+    t_s: np.ndarray  # (N,) sim time of each link-side state
+    q: np.ndarray  # (N, 6)
+    v: np.ndarray
+    theta: np.ndarray  # (N, 6) motor side at the same stamps (NaN where missing)
+    theta_dot: np.ndarray
+    elastic_torque: np.ndarray  # (N, 6) h as the simulator reports it
+    command_nm: np.ndarray  # (M, 6) every command sent
+    reference_start_s: float
+    reference: SplineReference
+    internals_t_s: np.ndarray  # (K,)
+    internals: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (K, 6)
+    counters: dict[str, dict[str, float]] = field(default_factory=dict)
+    damage: str | None = None
+
+    def reference_at(self, t_s: np.ndarray) -> np.ndarray:
+        """q_d at sim times ``t_s``, (N, 6)."""
+        return np.array([self.reference.sample(t - self.reference_start_s).q for t in t_s])
+
+
+def _decode(messages, type_name: str):
+    cls = message_class(type_name)
+    return [deserialize_message(m.data, cls) for m in messages]
+
+
+def load_run(bag_path: str | Path, robot_description: RobotDescription | None = None) -> RunSeries:
+    description = robot_description or RobotDescription.from_parameters(
+        load_parameter_files([config_dir() / "robot.yaml"], "fjrc_report")
+    )
+    names = description.joint_names
+    bag = read_bag(bag_path)
+    decoder = JointStateDecoder(names)
+    links = [decoder.decode(m) for m in _decode(bag.of_topic("/joint_states"), "sensor_msgs/msg/JointState")]
+    motors = {
+        s.stamp_ns: s
+        for s in (decoder.decode(m) for m in _decode(bag.of_topic("/motor_states"), "sensor_msgs/msg/JointState"))
+    }
+    # the simulator re-publishes its initial state until the first command: keep one per stamp
+    unique = {}
+    for sample in links:
+        unique[sample.stamp_ns] = sample
+    links = [unique[k] for k in sorted(unique)]
+    if not links:
+        raise ValueError(f"{bag_path}: no /joint_states recorded")
+    nan = np.full(len(names), np.nan)
+    trajectories = _decode(bag.of_topic("/effort_controller/joint_trajectory"), "trajectory_msgs/msg/JointTrajectory")
+    if not trajectories:
+        raise ValueError(f"{bag_path}: no reference on /effort_controller/joint_trajectory")
+    start_s, reference = reference_from_msg(trajectories[-1], names)
+    commands = _decode(bag.of_topic("/effort_controller/commands"), "std_msgs/msg/Float64MultiArray")
+    internals = [internals_from_msg(m) for m in _decode(bag.of_topic("/effort_controller/internals"), "std_msgs/msg/Float64MultiArray")]
+    signal_names = list(internals[0][1]) if internals else []
+    counters: dict[str, dict[str, float]] = {}
+    for msg in _decode(bag.of_topic("/diagnostics"), "diagnostic_msgs/msg/DiagnosticArray"):
+        counters.update(counters_from_msg(msg))
+    return RunSeries(
+        bag=Path(bag_path),
+        t_s=np.array([s.stamp_s for s in links]),
+        q=np.array([s.position for s in links]),
+        v=np.array([s.velocity for s in links]),
+        theta=np.array([motors[s.stamp_ns].position if s.stamp_ns in motors else nan for s in links]),
+        theta_dot=np.array([motors[s.stamp_ns].velocity if s.stamp_ns in motors else nan for s in links]),
+        elastic_torque=np.array([s.effort if s.effort.size else nan for s in links]),
+        command_nm=np.array([np.asarray(m.data) for m in commands]).reshape(-1, len(names)),
+        reference_start_s=start_s,
+        reference=reference,
+        internals_t_s=np.array([t for t, _ in internals]),
+        internals={name: np.array([sig[name] for _, sig in internals]) for name in signal_names},
+        counters=counters,
+        damage=bag.damage,
+    )
+
+
+def tool_positions(robot: FlexibleJointRobot, q: np.ndarray) -> np.ndarray:
+    """FK of the tool frame for each row of ``q``, (N, 3) m."""
+    return np.array([robot.tool_position(row) for row in q])
