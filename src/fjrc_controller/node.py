@@ -1,0 +1,144 @@
+"""Controller node ``fjrc_controller`` (console script ``fjrc-controller``).
+
+Subscribes ``/joint_states`` and ``/motor_states`` (sensor_msgs/JointState) and the
+reference on ``/effort_controller/joint_trajectory``; publishes motor torques on
+``/effort_controller/commands`` once per new state pair (so it follows the simulator's
+lockstep), its internals on ``/effort_controller/internals``, ``true`` on
+``/effort_controller/ready`` once configured and fed a first state, and its counters on
+``/diagnostics``. Everything it computes is in :class:`Supervisor` and the law.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from fjrc_controller.laws import law_from_parameters
+from fjrc_controller.supervisor import Mode, Supervisor, SupervisorConfig
+from fjrc_msgs_bridge.commands import command_msg
+from fjrc_msgs_bridge.diagnostics import WARN, OK, diagnostics_msg
+from fjrc_msgs_bridge.errors import MessageRejected
+from fjrc_msgs_bridge.internals import internals_msg
+from fjrc_msgs_bridge.joint_state import JointSample, JointStateDecoder
+from fjrc_msgs_bridge.node_params import node_parameters, run_node
+from fjrc_msgs_bridge.trajectory import reference_from_msg
+from fjrc_sim.config import ParameterReader
+from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class ControllerNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("fjrc_controller", automatically_declare_parameters_from_overrides=True, **kwargs)
+        read = ParameterReader(node_parameters(self), "fjrc_controller")
+        description = RobotDescription.from_parameters(read)
+        # the nominal ("hat") model: the controller never sees the plant's scale factors
+        self.nominal = FlexibleJointRobot.build(description)
+        self.law_name, law = law_from_parameters(read, self.nominal)
+        self.supervisor = Supervisor(SupervisorConfig.from_parameters(read), law, self.nominal)
+        self._publish_internals = read.boolean("publish_internals", default=True)
+        diagnostics_period_s = read.number("diagnostics_period_s", positive=True)
+        read.reject_unknown(["robot.", "lmi."])
+
+        self._names = description.joint_names
+        self._decoder = JointStateDecoder(self._names)
+        self._link: JointSample | None = None
+        self._motor: JointSample | None = None
+        self.rejected: Counter[str] = Counter()
+        self.commands_sent = 0
+        self._ready_sent = False
+
+        self._command_pub = self.create_publisher(Float64MultiArray, "/effort_controller/commands", STATE_QOS)
+        self._internals_pub = self.create_publisher(Float64MultiArray, "/effort_controller/internals", STATE_QOS)
+        self._ready_pub = self.create_publisher(Bool, "/effort_controller/ready", LATCHED)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, "/joint_states", self._on_link_state, STATE_QOS)
+        self.create_subscription(JointState, "/motor_states", self._on_motor_state, STATE_QOS)
+        self.create_subscription(JointTrajectory, "/effort_controller/joint_trajectory", self._on_trajectory, LATCHED)
+        self.create_timer(diagnostics_period_s, self._publish_diagnostics)
+        self.get_logger().info(f"law {self.law_name}; waiting for state and reference")
+
+    # -- inputs -------------------------------------------------------------------------
+    def _reject(self, topic: str, error: MessageRejected) -> None:
+        self.rejected[f"rejected_{error.check}"] += 1
+        self.get_logger().warning(f"rejected a message on {topic}: {error}", throttle_duration_sec=1.0)
+
+    def _on_link_state(self, msg: JointState) -> None:
+        try:
+            self._link = self._decoder.decode(msg)
+        except MessageRejected as error:
+            self._reject("/joint_states", error)
+            return
+        self._tick_if_paired()
+
+    def _on_motor_state(self, msg: JointState) -> None:
+        try:
+            self._motor = self._decoder.decode(msg)
+        except MessageRejected as error:
+            self._reject("/motor_states", error)
+            return
+        self._tick_if_paired()
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        try:
+            start_s, reference = reference_from_msg(msg, self._names)
+        except (MessageRejected, ValueError) as error:
+            error = error if isinstance(error, MessageRejected) else MessageRejected("trajectory", str(error))
+            self._reject("/effort_controller/joint_trajectory", error)
+            return
+        self.supervisor.set_reference(start_s, reference)
+        self.get_logger().info(
+            f"reference: {len(msg.points)} points, {reference.duration_s:.3f} s, starts at {start_s:.3f} s"
+        )
+
+    # -- the tick -----------------------------------------------------------------------
+    def _tick_if_paired(self) -> None:
+        link, motor = self._link, self._motor
+        if link is None or motor is None or link.stamp_ns != motor.stamp_ns:
+            return
+        self._link = self._motor = None
+        now_s = self.get_clock().now().nanoseconds * 1e-9
+        result = self.supervisor.update(
+            link.stamp_s, link.position, link.velocity, motor.position, motor.velocity, max(now_s, link.stamp_s)
+        )
+        if result.event:
+            self.get_logger().warning(result.event)
+        if result.mode is not Mode.TRACKING:
+            self.get_logger().warning(f"{result.mode.value}: holding with gravity compensation", throttle_duration_sec=2.0)
+        if not np.all(np.isfinite(result.tau)):
+            # never turn bad numbers into motion: hold instead, and say so
+            self.rejected["rejected_non_finite_command"] += 1
+            self.get_logger().error("law produced a non-finite torque; sending the hold command")
+            result = self.supervisor.hold_after_fault(link.position, motor.position, motor.velocity)
+        self._command_pub.publish(command_msg(result.tau))
+        self.commands_sent += 1
+        if self._publish_internals and result.internals:
+            self._internals_pub.publish(internals_msg(link.stamp_s, result.internals))
+        if not self._ready_sent:
+            self._ready_pub.publish(Bool(data=True))
+            self._ready_sent = True
+
+    def _publish_diagnostics(self) -> None:
+        now_s = self.get_clock().now().nanoseconds * 1e-9
+        counters = {"commands_sent": self.commands_sent, "restarts": self.supervisor.restarts, **self.rejected}
+        level = WARN if self.rejected else OK
+        self._diagnostics_pub.publish(
+            diagnostics_msg(max(now_s, 0.0), self.get_name(), counters, level, self.supervisor.mode.value)
+        )
+
+    def destroy_node(self) -> None:
+        self._publish_diagnostics()
+        super().destroy_node()
+
+
+def main() -> int:
+    return run_node(ControllerNode, ["lmi.yaml", "controller.yaml"])

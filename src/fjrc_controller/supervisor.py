@@ -1,0 +1,144 @@
+"""What the controller does around its law: pairing states, reference timing, watchdog, hold.
+
+The node feeds it validated samples; ``update`` is called once per new (link, motor)
+state pair with the same stamp, the way ros2_control calls a controller's update().
+
+Hold (documented in the README): with no reference yet, or with state older than
+``stale_after_periods`` control periods, the command is gravity compensation at the
+position where the hold began, plus a motor-side PD that keeps the motors there:
+
+    tau = G^(q_hold) + Kp_hold (theta_hold - theta) - Kd_hold theta',   theta_hold = q_hold + K^-1 G^(q_hold)
+
+so the springs carry the arm's weight at q_hold and the motors do not drift. A state
+stamp that goes backwards (simulator restarted, /clock jumped back) resets the law's
+integral and restarts the reference clock: the reference is then re-anchored at its start.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Protocol
+
+import numpy as np
+
+from fjrc_controller.reference import ReferenceSample, SplineReference
+from fjrc_sim.config import ParameterReader
+from fjrc_sim.robot import FlexibleJointRobot
+
+
+class ControlLaw(Protocol):
+    def reset(self) -> None: ...
+
+    def update(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        theta: np.ndarray,
+        theta_dot: np.ndarray,
+        ref: ReferenceSample,
+        dt: float,
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]: ...
+
+
+class Mode(str, Enum):
+    TRACKING = "tracking"
+    HOLD_NO_REFERENCE = "hold_no_reference"
+    HOLD_STALE_STATE = "hold_stale_state"
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    control_period_s: float
+    stale_after_periods: int
+    hold_stiffness_nm_per_rad: np.ndarray
+    hold_damping_nm_s_per_rad: np.ndarray
+
+    @classmethod
+    def from_parameters(cls, read: ParameterReader, n_joints: int = 6) -> "SupervisorConfig":
+        return cls(
+            control_period_s=read.number("control_period_s", positive=True),
+            stale_after_periods=read.integer("watchdog.stale_after_periods", minimum=1),
+            hold_stiffness_nm_per_rad=read.vector("hold.stiffness_nm_per_rad", n_joints, positive=True),
+            hold_damping_nm_s_per_rad=read.vector("hold.damping_nm_s_per_rad", n_joints, non_negative=True),
+        )
+
+
+@dataclass
+class TickResult:
+    tau: np.ndarray
+    mode: Mode
+    internals: dict[str, np.ndarray] = field(default_factory=dict)
+    event: str | None = None  # something the node should log once
+
+
+class Supervisor:
+    def __init__(self, config: SupervisorConfig, law: ControlLaw, nominal: FlexibleJointRobot) -> None:
+        self.config = config
+        self.law = law
+        self._nominal = nominal
+        self._k = nominal.stiffness_nm_per_rad
+        self._reference: SplineReference | None = None
+        self._reference_start_s = 0.0
+        self._last_stamp_s: float | None = None
+        self._hold_q: np.ndarray | None = None
+        self.mode = Mode.HOLD_NO_REFERENCE
+        self.restarts = 0
+
+    @property
+    def has_reference(self) -> bool:
+        return self._reference is not None
+
+    def set_reference(self, start_s: float, reference: SplineReference) -> None:
+        """A new reference replaces the old one; the law's integral restarts with it."""
+        self._reference = reference
+        self._reference_start_s = start_s
+        self.law.reset()
+
+    def reference_time(self, t: float) -> float:
+        return t - self._reference_start_s
+
+    def stale(self, state_stamp_s: float, now_s: float) -> bool:
+        return now_s - state_stamp_s > self.config.stale_after_periods * self.config.control_period_s
+
+    def update(
+        self, t: float, q: np.ndarray, v: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray, now_s: float
+    ) -> TickResult:
+        event = None
+        if self._last_stamp_s is not None and t < self._last_stamp_s:
+            self.restarts += 1
+            self.law.reset()
+            event = f"state time went back from {self._last_stamp_s:.3f} s to {t:.3f} s: law reset"
+            if self._reference is not None:
+                self._reference_start_s = t + max(0.0, self._reference_start_s - self._last_stamp_s)
+        self._last_stamp_s = t
+        if self._reference is None:
+            return self._hold(Mode.HOLD_NO_REFERENCE, q, theta, theta_dot, event)
+        if self.stale(t, now_s):
+            return self._hold(Mode.HOLD_STALE_STATE, q, theta, theta_dot, event)
+        if self.mode is not Mode.TRACKING:
+            self.law.reset()
+        self.mode = Mode.TRACKING
+        self._hold_q = None
+        ref = self._reference.sample(self.reference_time(t))
+        tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, self.config.control_period_s)
+        return TickResult(tau, Mode.TRACKING, internals, event)
+
+    def hold_after_fault(self, q: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray) -> TickResult:
+        """The hold command after the law failed this tick (a non-finite torque, say)."""
+        self.law.reset()
+        return self._hold(Mode.HOLD_STALE_STATE, q, theta, theta_dot, None)
+
+    def _hold(self, mode: Mode, q: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray, event: str | None) -> TickResult:
+        if self._hold_q is None or self.mode is not mode:
+            self._hold_q = q.copy()
+        self.mode = mode
+        gravity = self._nominal.gravity(self._hold_q)
+        theta_hold = self._hold_q + gravity / self._k
+        tau = (
+            gravity
+            + self.config.hold_stiffness_nm_per_rad * (theta_hold - theta)
+            - self.config.hold_damping_nm_s_per_rad * theta_dot
+        )
+        return TickResult(tau, mode, {}, event)
