@@ -41,7 +41,7 @@ class IkSettings:
     position_tolerance_m: float
     orientation_tolerance_rad: float
     max_iterations: int
-    damping: float  # Levenberg-Marquardt term added to J J^T (m^2, rad^2)
+    damping: float  # smallest Levenberg-Marquardt term added to J J^T (m^2, rad^2)
     position_margin_rad: float  # required distance from each joint's position limits
     initial_guess_rad: np.ndarray  # (6,) picks the branch for the first pose
 
@@ -55,6 +55,12 @@ class IkSettings:
             position_margin_rad=read.number(prefix + "position_margin_rad", non_negative=True),
             initial_guess_rad=read.vector(prefix + "initial_guess_rad", 6),
         )
+
+
+# Beyond this Levenberg-Marquardt damping (m^2) a step no longer moves: the target is out of reach.
+_MAX_DAMPING = 1e6
+# Consecutive solutions further apart than this times the joint speed limits are a branch jump.
+BRANCH_JUMP_SPEED_FACTOR = 2.0
 
 
 def _format_point(position_m: np.ndarray) -> str:
@@ -80,57 +86,71 @@ class ToolIk:
     def solve(self, target: pin.SE3, q_guess: np.ndarray, label: str = "") -> np.ndarray:
         """Joint positions (6,) rad putting the tool frame at ``target``, starting from ``q_guess``.
 
-        Raises :class:`UnreachableError` (naming the target and the residual) if the tolerances
-        are not met within ``max_iterations``, :class:`JointLimitError` if the solution is within
-        ``position_margin_rad`` of a position limit. ``label`` (e.g. "at t = 1.2 s") goes into
-        the messages.
+        Levenberg-Marquardt: a step that does not reduce the error is retried with ten times
+        the damping, a successful one lowers it back towards ``damping``, so an unreachable
+        target ends at the closest pose instead of diverging. Raises :class:`UnreachableError`
+        (naming the target and how far the tool stays from it) if the tolerances are not met,
+        :class:`JointLimitError` if the solution is within ``position_margin_rad`` of a position
+        limit. ``label`` (e.g. " at t = 1.2 s") goes into the messages.
         """
         s = self.settings
         q = np.array(q_guess, dtype=float)
-        damping = s.damping * np.eye(6)
+        error = self.pose_error(q, target)
+        cost = float(error @ error)
+        damping = s.damping
         for _ in range(s.max_iterations):
-            error = self.pose_error(q, target)
-            if np.linalg.norm(error[:3]) <= s.position_tolerance_m and np.linalg.norm(error[3:]) <= s.orientation_tolerance_rad:
+            if self._converged(error) or damping > _MAX_DAMPING:
                 break
-            # Jacobian of the error: d log6(oMf^-1 T) = -Jlog6(T^-1 oMf) J_local dq.
+            # Jacobian of the error: d log6(oMf^-1 T) = -Jlog6(T^-1 oMf) J_local dq (forward pass
+            # done by pose_error at q).
             jacobian = pin.computeFrameJacobian(self._model, self._data, q, self._frame, pin.LOCAL)
             jacobian = -pin.Jlog6(self._data.oMf[self._frame].actInv(target).inverse()) @ jacobian
-            step = -jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping, error)
-            q = pin.integrate(self._model, q, step)
-        else:
-            error = self.pose_error(q, target)
-            if np.linalg.norm(error[:3]) > s.position_tolerance_m or np.linalg.norm(error[3:]) > s.orientation_tolerance_rad:
-                raise UnreachableError(
-                    f"tool target {_format_point(target.translation)}{label} is unreachable: after "
-                    f"{s.max_iterations} iterations the tool is still {np.linalg.norm(error[:3]):.3g} m and "
-                    f"{np.linalg.norm(error[3:]):.3g} rad away (q = {np.round(q, 4).tolist()})"
-                )
+            normal = jacobian @ jacobian.T
+            while damping <= _MAX_DAMPING:
+                step = -jacobian.T @ np.linalg.solve(normal + damping * np.eye(6), error)
+                q_trial = pin.integrate(self._model, q, step)
+                error_trial = self.pose_error(q_trial, target)
+                cost_trial = float(error_trial @ error_trial)
+                if cost_trial < cost or self._converged(error_trial):
+                    q, error, cost = q_trial, error_trial, cost_trial
+                    damping = max(s.damping, 0.1 * damping)
+                    break
+                damping = 10.0 * max(damping, 1e-12)
+        if not self._converged(error):
+            raise UnreachableError(
+                f"tool target {_format_point(target.translation)}{label} is unreachable: the closest pose "
+                f"found is {np.linalg.norm(error[:3]):.3g} m and {np.linalg.norm(error[3:]):.3g} rad away "
+                f"(tolerances {s.position_tolerance_m:g} m, {s.orientation_tolerance_rad:g} rad)"
+            )
         self.check_position_limits(q, f"for tool target {_format_point(target.translation)}{label}")
         return q
+
+    def _converged(self, error: np.ndarray) -> bool:
+        s = self.settings
+        return bool(
+            np.linalg.norm(error[:3]) <= s.position_tolerance_m and np.linalg.norm(error[3:]) <= s.orientation_tolerance_rad
+        )
 
     def check_position_limits(self, q: np.ndarray, context: str) -> None:
         """Raise :class:`JointLimitError` naming the first joint of ``q`` within the margin of a limit."""
         margin = self.settings.position_margin_rad
-        lower = self._model.lowerPositionLimit + margin
-        upper = self._model.upperPositionLimit - margin
+        lower, upper = self._model.lowerPositionLimit, self._model.upperPositionLimit
         for i, name in enumerate(self._names):
-            if not lower[i] <= q[i] <= upper[i]:
-                side, limit = ("lower", self._model.lowerPositionLimit[i]) if q[i] < lower[i] else (
-                    "upper",
-                    self._model.upperPositionLimit[i],
-                )
-                raise JointLimitError(
-                    f"{name} = {q[i]:.4f} rad {context} is within {margin} rad of (or beyond) its "
-                    f"{side} position limit {limit:.4f} rad"
-                )
+            for side, limit, distance in (("lower", lower[i], q[i] - lower[i]), ("upper", upper[i], upper[i] - q[i])):
+                if distance < margin:
+                    where = "beyond" if distance < 0.0 else f"within the {margin} rad margin of"
+                    raise JointLimitError(
+                        f"{name} = {q[i]:.4f} rad {context} is {where} its {side} position limit {limit:.4f} rad"
+                    )
 
     def solve_path(self, times_s: np.ndarray, positions_m: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         """Solutions (N, 6) for the tool at ``positions_m`` (N, 3) with fixed ``rotation`` (3, 3).
 
         Each pose is warm-started from the previous solution (the first from the initial guess).
-        A joint that moves between consecutive samples more than its speed limit allows in the
-        time between them raises :class:`BranchJumpError`: either the branch jumped or the path
-        asks for more speed than the joint has.
+        A joint that moves between consecutive samples more than twice its speed limit allows in
+        the time between them raises :class:`BranchJumpError`: the solution jumped to another
+        branch (or the path is far too fast). Speeds merely over the limit are left to the
+        reference's own speed check, which names the joint and the time.
         """
         times_s = np.asarray(times_s, dtype=float)
         velocity_limit = self._model.velocityLimit
@@ -140,14 +160,14 @@ class ToolIk:
             label = f" at t = {t:.3f} s"
             q_next = self.solve(pin.SE3(rotation, np.asarray(position, dtype=float)), q, label)
             if k > 0:
-                allowed = velocity_limit * (t - times_s[k - 1])
+                allowed = BRANCH_JUMP_SPEED_FACTOR * velocity_limit * (t - times_s[k - 1])
                 step = np.abs(q_next - q)
                 worst = int(np.argmax(step / allowed))
                 if step[worst] > allowed[worst]:
                     raise BranchJumpError(
                         f"{self._names[worst]} moves {step[worst]:.4f} rad between t = {times_s[k - 1]:.3f} s "
-                        f"and{label}, more than its speed limit {velocity_limit[worst]:.3f} rad/s allows: "
-                        f"the IK left its branch or the path is too fast there"
+                        f"and{label}, more than twice its speed limit {velocity_limit[worst]:.3f} rad/s allows: "
+                        f"the IK left its branch (or the path is far too fast there)"
                     )
             solutions[k] = q = q_next
         return solutions

@@ -121,6 +121,11 @@ class PlannedTrajectory:
         """q_d(0): where the robot must be at rest when the reference starts (equal to q_d(end))."""
         return self.reference.positions_rad[0].copy()
 
+    @property
+    def tool_orientation_xyzw(self) -> np.ndarray:
+        """(4,) unit quaternion x, y, z, w of the fixed tool orientation in the base frame."""
+        return pin.Quaternion(self.path.rotation).coeffs().copy()
+
     def desired_tool_position(self, t_s: np.ndarray | float) -> np.ndarray:
         """p(t), m, base frame: (3,) for a scalar, (N, 3) for (N,) times; held outside [0, duration]."""
         return self.path.position(t_s)
@@ -213,7 +218,8 @@ def plan_from_files(robot: FlexibleJointRobot, paths: Iterable[str | PathLike] |
     """
     if paths is None:
         paths = [config_dir() / "robot.yaml", config_dir() / "trajectory.yaml"]
-    read = ParameterReader(load_parameter_files(paths, NODE_NAME), "trajectory parameters")
-    planned = plan_reference(read, robot)
-    read.reject_unknown(allowed_prefixes=("robot.", "start_"))
-    return planned
+    params = load_parameter_files(paths, NODE_NAME)
+    read = ParameterReader({k: v for k, v in params.items() if k.startswith(PREFIX)}, "trajectory parameters")
+    settings = TrajectorySettings.from_parameters(read)
+    read.reject_unknown()
+    return plan(settings, robot)

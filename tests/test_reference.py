@@ -1,0 +1,78 @@
+"""SplineReference: the quintic interpolating spline is C4, interpolates, meets its end conditions."""
+
+import numpy as np
+import pytest
+
+from fjrc_controller.reference import SplineReference
+
+
+@pytest.fixture(scope="module")
+def reference() -> SplineReference:
+    times = np.arange(0, 41) * 0.05 + 1.0  # 2 s of knots, starting at t0 = 1 s
+    phase = np.linspace(0.0, 1.0, times.size)
+    positions = np.column_stack([np.sin(np.pi * phase) ** 2, 0.3 * phase**3 - 0.2 * phase, np.cos(3 * phase)])
+    return SplineReference(times, positions, end_velocity=[0.1, -0.2, 0.3], end_acceleration=[0.0, 1.0, -1.0])
+
+
+def test_spline_interpolates_the_knots_from_its_own_start(reference):
+    assert reference.t0 == 1.0
+    assert reference.duration_s == pytest.approx(2.0, abs=1e-12)
+    np.testing.assert_allclose(reference.evaluate(reference.times_s, 0), reference.positions_rad, atol=1e-12)
+
+
+def test_spline_meets_its_end_conditions(reference):
+    start, end = reference.sample_inside(0.0), reference.sample_inside(reference.duration_s)
+    np.testing.assert_allclose(start.qd, 0.0, atol=1e-10)
+    np.testing.assert_allclose(start.qdd, 0.0, atol=1e-9)
+    np.testing.assert_allclose(end.qd, [0.1, -0.2, 0.3], atol=1e-10)
+    np.testing.assert_allclose(end.qdd, [0.0, 1.0, -1.0], atol=1e-9)
+
+
+def test_spline_is_c4_across_every_knot(reference):
+    eps = 1e-9
+    inner = reference.times_s[1:-1]
+    for order in range(5):
+        before, after = reference.evaluate(inner - eps, order), reference.evaluate(inner + eps, order)
+        scale = np.max(np.abs(reference.evaluate(np.linspace(0, reference.duration_s, 2001), order)))
+        # a jump would show at O(scale); continuity leaves O(eps * next derivative)
+        np.testing.assert_allclose(before, after, rtol=0, atol=1e-5 * scale)
+
+
+@pytest.mark.parametrize("order", [0, 1, 2, 3])
+def test_each_derivative_matches_central_differences_of_the_one_below(reference, order):
+    t = np.linspace(0.013, reference.duration_s - 0.013, 157)
+    h = 1e-5
+    difference = (reference.evaluate(t + h, order) - reference.evaluate(t - h, order)) / (2 * h)
+    exact = reference.evaluate(t, order + 1)
+    np.testing.assert_allclose(difference, exact, rtol=0, atol=1e-6 * np.max(np.abs(exact)))
+
+
+def test_sample_matches_evaluate_and_holds_outside(reference):
+    t = 0.777
+    sample = reference.sample(t)
+    for order, value in enumerate((sample.q, sample.qd, sample.qdd, sample.q3, sample.q4)):
+        np.testing.assert_allclose(value, reference.evaluate(np.array([t]), order)[0], atol=1e-15)
+    before, after = reference.sample(-1.0), reference.sample(reference.duration_s + 1.0)
+    np.testing.assert_array_equal(before.q, reference.positions_rad[0])
+    np.testing.assert_array_equal(after.q, reference.positions_rad[-1])
+    for held in (before, after):
+        for value in (held.qd, held.qdd, held.q3, held.q4):
+            np.testing.assert_array_equal(value, 0.0)
+
+
+@pytest.mark.parametrize(
+    "times, positions, match",
+    [
+        (np.arange(5.0), np.zeros((5, 2)), "at least 6 knots"),
+        (np.arange(6.0), np.zeros((5, 2)), "positions must be"),
+        (np.array([0.0, 1.0, 2.0, 2.0, 3.0, 4.0]), np.zeros((6, 2)), "strictly increasing"),
+    ],
+)
+def test_invalid_knots_are_rejected(times, positions, match):
+    with pytest.raises(ValueError, match=match):
+        SplineReference(times, positions)
+
+
+def test_evaluate_rejects_orders_the_spline_does_not_have(reference):
+    with pytest.raises(ValueError, match="order 0..4"):
+        reference.evaluate(np.array([0.5]), 5)
