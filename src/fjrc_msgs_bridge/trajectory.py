@@ -7,6 +7,12 @@ velocity and acceleration and ``time_from_start``. The receiver rebuilds the spl
 from the positions and times plus the first and last points' velocities and
 accelerations, which determines it uniquely, so q_d''' and q_d'''' are exact derivatives
 of the reference that was sent.
+
+The rebuilt spline is bit-identical to the sent one when its knot times are whole
+nanoseconds of a decimal grid (e.g. whole milliseconds, as the trajectory node plans them):
+points carry the knot positions and the end conditions exactly as given to the spline (not
+re-evaluated), and times are decoded as ``nanoseconds / 1e9``, the correctly rounded double of
+the same rational number the sender's ``ms / 1000`` is.
 """
 
 from __future__ import annotations
@@ -18,19 +24,22 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from fjrc_controller.reference import SplineReference
 from fjrc_msgs_bridge.errors import MessageRejected
-from fjrc_msgs_bridge.stamps import duration_msg, nanoseconds_from_time, seconds_from_time, time_msg
+from fjrc_msgs_bridge.stamps import duration_msg, nanoseconds_from_time, time_msg
 
 
 def trajectory_msg(reference: SplineReference, joint_names: Sequence[str], start_time_s: float) -> JointTrajectory:
     msg = JointTrajectory()
     msg.header.stamp = time_msg(start_time_s)
     msg.joint_names = list(joint_names)
-    for t in reference.times_s:
-        sample = reference.sample_inside(float(t))
+    velocities = reference.evaluate(reference.times_s, 1)
+    accelerations = reference.evaluate(reference.times_s, 2)
+    velocities[0], velocities[-1] = reference.start_velocity, reference.end_velocity
+    accelerations[0], accelerations[-1] = reference.start_acceleration, reference.end_acceleration
+    for t, position, velocity, acceleration in zip(reference.times_s, reference.positions_rad, velocities, accelerations):
         point = JointTrajectoryPoint()
-        point.positions = sample.q.tolist()
-        point.velocities = sample.qd.tolist()
-        point.accelerations = sample.qdd.tolist()
+        point.positions = position.tolist()
+        point.velocities = velocity.tolist()
+        point.accelerations = acceleration.tolist()
         point.time_from_start = duration_msg(float(t))
         msg.points.append(point)
     return msg
@@ -51,7 +60,7 @@ def reference_from_msg(msg: JointTrajectory, joint_names: Sequence[str]) -> tupl
     for i, point in enumerate(msg.points):
         if len(point.positions) != n:
             raise MessageRejected("field_size", f"point {i} has {len(point.positions)} positions, expected {n}")
-        times[i] = seconds_from_time(point.time_from_start)
+        times[i] = nanoseconds_from_time(point.time_from_start) / 1e9
         positions[i] = np.asarray(point.positions, dtype=float)[order]
     ends = []
     for i in (0, -1):
@@ -75,4 +84,4 @@ def reference_from_msg(msg: JointTrajectory, joint_names: Sequence[str]) -> tupl
         end_velocity=ends[2],
         end_acceleration=ends[3],
     )
-    return nanoseconds_from_time(msg.header.stamp) * 1e-9, reference
+    return nanoseconds_from_time(msg.header.stamp) / 1e9, reference
