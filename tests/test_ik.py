@@ -67,21 +67,32 @@ def test_path_solutions_are_continuous_and_exact(robot, ik):
 def test_initial_guess_selects_the_branch(robot):
     target = pin.SE3(DOWN, np.array([1.6, 0.0, 1.2]))
     flipped = ToolIk(robot, settings(initial_guess_rad=np.array([0.0, 0.3, 0.0, 3.1, 1.57, 3.1])))
-    q_down, q_flipped = ToolIk(robot, settings()).solve(target, GUESS), flipped.solve(target, flipped.settings.initial_guess_rad)
+    q_down, q_flipped = (
+        ToolIk(robot, settings()).solve(target, GUESS),
+        flipped.solve(target, flipped.settings.initial_guess_rad),
+    )
     assert q_down[4] < 0 < q_flipped[4]
     for q in (q_down, q_flipped):
         assert np.linalg.norm(robot.tool_position(q) - target.translation) < 1e-11
 
 
 def test_unreachable_target_names_the_point_and_the_distance(ik):
-    with pytest.raises(UnreachableError, match=r"tool target \(3\.5000, 0\.0000, 1\.2000\) m at t = 0 s is unreachable: the closest"):
+    with pytest.raises(
+        UnreachableError,
+        match=r"tool target \(3\.5000, 0\.0000, 1\.2000\) m at t = 0 s is unreachable: the closest",
+    ):
         ik.solve(pin.SE3(DOWN, np.array([3.5, 0.0, 1.2])), GUESS, " at t = 0 s")
 
 
 @pytest.mark.parametrize(
     "joint, offset, match",
     [
-        (1, -0.01, r"joint_2 = .* rad for tool target .* within the 0\.05 rad margin of its upper position limit 1\.3264"),
+        (
+            1,
+            -0.01,
+            r"joint_2 = .* rad for tool target .* within the 0\.05 rad margin of its upper position limit "
+            r"1\.3264",
+        ),
         (4, 0.02, r"joint_5 = .* within the 0\.05 rad margin of its lower position limit -2\.1817"),
     ],
 )
@@ -103,5 +114,7 @@ def test_a_jump_between_samples_is_reported_as_a_branch_jump(ik):
     # 0.6 m in 10 ms: far more than any joint can move
     times = np.array([0.0, 0.01])
     positions = np.array([[1.86, -0.3, 1.05], [1.86, 0.3, 1.05]])
-    with pytest.raises(BranchJumpError, match=r"joint_1 moves .* rad between t = 0\.000 s and at t = 0\.010 s.*speed limit"):
+    with pytest.raises(
+        BranchJumpError, match=r"joint_1 moves .* rad between t = 0\.000 s and at t = 0\.010 s.*speed limit"
+    ):
         ik.solve_path(times, positions, DOWN)

@@ -18,7 +18,11 @@ from fjrc_controller.path import (
 
 DOWN = np.diag([1.0, -1.0, -1.0])
 TIMING = PathTiming(
-    peak_speed_m_per_s=1.0, peak_acceleration_m_per_s2=2.0, start_dwell_s=0.5, end_dwell_s=0.5, corner_dwell_s=0.0
+    peak_speed_m_per_s=1.0,
+    peak_acceleration_m_per_s2=2.0,
+    start_dwell_s=0.5,
+    end_dwell_s=0.5,
+    corner_dwell_s=0.0,
 )
 
 
@@ -54,7 +58,12 @@ def test_peak_ratios_are_the_maxima_of_the_scaling():
 
 @pytest.mark.parametrize(
     "length, speed, acceleration, binding",
-    [(1.0, 1.0, 2.0, "speed"), (0.6, 1.0, 2.0, "acceleration"), (0.1, 0.1, 100.0, "speed"), (2.0, 5.0, 1.0, "acceleration")],
+    [
+        (1.0, 1.0, 2.0, "speed"),
+        (0.6, 1.0, 2.0, "acceleration"),
+        (0.1, 0.1, 100.0, "speed"),
+        (2.0, 5.0, 1.0, "acceleration"),
+    ],
 )
 def test_edge_duration_meets_both_limits_and_reaches_the_binding_one(length, speed, acceleration, binding):
     duration = edge_duration_s(length, speed, acceleration)

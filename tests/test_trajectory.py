@@ -48,7 +48,9 @@ def test_forward_kinematics_of_the_reference_stays_on_the_tool_path(robot, plann
         for k in range(times.size):
             placement = robot.tool_placement(q[k])
             position_error = max(position_error, np.linalg.norm(placement.translation - desired[k]))
-            orientation_error = max(orientation_error, np.linalg.norm(pin.log3(rotation.T @ placement.rotation)))
+            orientation_error = max(
+                orientation_error, np.linalg.norm(pin.log3(rotation.T @ placement.rotation))
+            )
         assert position_error < TOOL_TOLERANCE_M
         assert orientation_error < 1e-9
     assert planned.max_tool_deviation_m < TOOL_TOLERANCE_M
@@ -69,7 +71,10 @@ def test_knots_lie_on_an_exact_millisecond_grid_and_the_message_stays_small(plan
     ms = planned.knot_times_ms
     assert ms.dtype.kind == "i" and ms[0] == 0 and np.all(np.diff(ms) == np.diff(ms)[0])
     np.testing.assert_array_equal(planned.reference.times_s, ms / 1000.0)
-    assert all(nanoseconds_from_seconds(float(t)) == int(m) * 1_000_000 for t, m in zip(planned.reference.times_s, ms))
+    assert all(
+        nanoseconds_from_seconds(float(t)) == int(m) * 1_000_000
+        for t, m in zip(planned.reference.times_s, ms)
+    )
     assert ms.size < 5000
 
 
@@ -121,7 +126,9 @@ def test_tool_velocity_and_acceleration_of_the_reference_match_the_path(robot, p
         pin.forwardKinematics(robot.model, data, s.q, s.qd, s.qdd)
         pin.updateFramePlacements(robot.model, data)
         velocity = pin.getFrameVelocity(robot.model, data, frame, pin.LOCAL_WORLD_ALIGNED).linear
-        acceleration = pin.getFrameClassicalAcceleration(robot.model, data, frame, pin.LOCAL_WORLD_ALIGNED).linear
+        acceleration = pin.getFrameClassicalAcceleration(
+            robot.model, data, frame, pin.LOCAL_WORLD_ALIGNED
+        ).linear
         np.testing.assert_allclose(velocity, planned.path.derivative(t, 1), rtol=0, atol=1e-7)
         np.testing.assert_allclose(acceleration, planned.path.derivative(t, 2), rtol=0, atol=1e-5)
 
@@ -133,7 +140,9 @@ def test_joint_range_and_peak_speeds_cover_the_reference_within_the_limits(robot
     assert np.all(planned.joint_min_rad <= q.min(axis=0) + 1e-9)
     assert np.all(planned.joint_max_rad >= q.max(axis=0) - 1e-9)
     np.testing.assert_allclose(planned.joint_max_rad, q.max(axis=0), atol=1e-4)  # 1 ms grids: same peaks
-    np.testing.assert_allclose(planned.peak_joint_speed_rad_per_s, np.abs(qd).max(axis=0), rtol=1e-3, atol=1e-9)
+    np.testing.assert_allclose(
+        planned.peak_joint_speed_rad_per_s, np.abs(qd).max(axis=0), rtol=1e-3, atol=1e-9
+    )
     assert np.all(planned.joint_min_rad - robot.lower_limit_rad >= 0.05)
     assert np.all(robot.upper_limit_rad - planned.joint_max_rad >= 0.05)
     assert np.all(planned.peak_joint_speed_rad_per_s <= 0.8 * robot.velocity_limit_rad_per_s)
@@ -142,8 +151,12 @@ def test_joint_range_and_peak_speeds_cover_the_reference_within_the_limits(robot
 def test_desired_tool_position_holds_outside_the_reference(planned):
     path = planned.path
     np.testing.assert_array_equal(planned.desired_tool_position(-1.0), path.waypoints_m[0])
-    np.testing.assert_array_equal(planned.desired_tool_position(planned.duration_s + 1.0), path.waypoints_m[-1])
-    np.testing.assert_array_equal(planned.desired_tool_velocity(np.array([-1.0, planned.duration_s + 1.0])), 0.0)
+    np.testing.assert_array_equal(
+        planned.desired_tool_position(planned.duration_s + 1.0), path.waypoints_m[-1]
+    )
+    np.testing.assert_array_equal(
+        planned.desired_tool_velocity(np.array([-1.0, planned.duration_s + 1.0])), 0.0
+    )
     assert planned.desired_tool_position(np.array([0.1, 0.2])).shape == (2, 3)
 
 
@@ -178,7 +191,11 @@ def test_corner_definition_gives_the_same_reference(robot, planned):
             JointLimitError,
             r"joint_2 reaches 2\.\d+ rad/s at t = .* over 0\.8 x its speed limit 2\.007 rad/s",
         ),
-        ({"knot_spacing_ms": 500}, ReferenceAccuracyError, r"mm from the tool path .* lower 'trajectory\.knot_spacing_ms'"),
+        (
+            {"knot_spacing_ms": 500},
+            ReferenceAccuracyError,
+            r"mm from the tool path .* lower 'trajectory\.knot_spacing_ms'",
+        ),
         ({"rectangle__definition": "circle"}, ParameterError, r"rectangle\.definition' must be one of"),
         (
             {"rectangle__definition": "corners", "rectangle__corners_m": [0.0] * 12},
@@ -197,6 +214,8 @@ def test_plans_that_cannot_be_done_fail_with_a_clear_error(robot, overrides, err
 
 def test_misspelt_trajectory_key_is_rejected(robot, tmp_path):
     extra = tmp_path / "typo.yaml"
-    extra.write_text(f"{NODE_NAME}:\n  ros__parameters:\n    trajectory:\n      timing:\n        peak_sped_m_per_s: 1.0\n")
+    extra.write_text(
+        f"{NODE_NAME}:\n  ros__parameters:\n    trajectory:\n      timing:\n        peak_sped_m_per_s: 1.0\n"
+    )
     with pytest.raises(ParameterError, match=r"unknown parameter\(s\) trajectory\.timing\.peak_sped_m_per_s"):
         plan_from_files(robot, [config_dir() / "robot.yaml", config_dir() / "trajectory.yaml", extra])

@@ -3,16 +3,22 @@
 import numpy as np
 import pytest
 import yaml
+from nav_msgs.msg import Path
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from nav_msgs.msg import Path
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Bool
 from trajectory_msgs.msg import JointTrajectory
 
 from conftest import spin_until
 from fjrc_controller.trajectory import NODE_NAME, plan_from_files
-from fjrc_controller.trajectory_node import LATCHED, READY_TOPIC, TOOL_PATH_TOPIC, TRAJECTORY_TOPIC, TrajectoryNode
+from fjrc_controller.trajectory_node import (
+    LATCHED,
+    READY_TOPIC,
+    TOOL_PATH_TOPIC,
+    TRAJECTORY_TOPIC,
+    TrajectoryNode,
+)
 from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.stamps import nanoseconds_from_time, time_msg
 from fjrc_msgs_bridge.tool_path import tool_path_from_msg, tool_path_msg
@@ -66,9 +72,13 @@ def test_tool_path_message_round_trip():
     assert nanoseconds_from_time(msg.poses[1].header.stamp) == 12_365_000_000
 
 
-@pytest.mark.parametrize("defect, check", [("no_poses", "empty"), ("stamps_backwards", "stamps"), ("nan", "non_finite")])
+@pytest.mark.parametrize(
+    "defect, check", [("no_poses", "empty"), ("stamps_backwards", "stamps"), ("nan", "non_finite")]
+)
 def test_invalid_tool_paths_are_rejected_by_check(defect, check):
-    msg = tool_path_msg(1.0, np.array([0.0, 0.1]), np.zeros((2, 3)), np.array([0.0, 0.0, 0.0, 1.0]), "base_link")
+    msg = tool_path_msg(
+        1.0, np.array([0.0, 0.1]), np.zeros((2, 3)), np.array([0.0, 0.0, 0.0, 1.0]), "base_link"
+    )
     if defect == "no_poses":
         msg.poses = []
     elif defect == "stamps_backwards":
@@ -84,7 +94,9 @@ def test_trajectory_message_decodes_to_the_planned_reference(planned):
     msg = trajectory_msg(planned.reference, planned.joint_names, 3.25)
     assert all(nanoseconds_from_time(p.time_from_start) % 1_000_000 == 0 for p in msg.points)  # whole ms
     start_s, decoded = reference_from_msg(msg, planned.joint_names)
-    assert nanoseconds_from_time(msg.header.stamp) == 3_250_000_000 and start_s == pytest.approx(3.25, abs=1e-12)
+    assert nanoseconds_from_time(msg.header.stamp) == 3_250_000_000 and start_s == pytest.approx(
+        3.25, abs=1e-12
+    )
     assert_same_reference(decoded, planned.reference)
 
 
@@ -101,7 +113,9 @@ class Listener(Node):
 
 @pytest.mark.ros
 def test_late_subscriber_gets_the_latched_trajectory_and_tool_path(ros_context, planned, tmp_path):
-    node = TrajectoryNode(context=ros_context, cli_args=node_args(tmp_path, start_mode="at_time", start_time_s=2.5))
+    node = TrajectoryNode(
+        context=ros_context, cli_args=node_args(tmp_path, start_mode="at_time", start_time_s=2.5)
+    )
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     listener = None
@@ -116,7 +130,9 @@ def test_late_subscriber_gets_the_latched_trajectory_and_tool_path(ros_context, 
         tool_path = tool_path_from_msg(listener.tool_paths[0])
         assert tool_path.start_time_s == pytest.approx(2.5, abs=1e-12)
         assert tool_path.times_s[-1] == pytest.approx(planned.duration_s, abs=1e-9)
-        np.testing.assert_allclose(tool_path.positions_m, planned.desired_tool_position(tool_path.times_s), atol=1e-12)
+        np.testing.assert_allclose(
+            tool_path.positions_m, planned.desired_tool_position(tool_path.times_s), atol=1e-12
+        )
         np.testing.assert_allclose(tool_path.orientations_xyzw[0], planned.tool_orientation_xyzw, atol=1e-12)
     finally:
         executor.shutdown()
@@ -153,7 +169,8 @@ class FakeControllerAndClock(Node):
 def test_each_controller_ready_starts_a_run_stamped_in_sim_time(ros_context, planned, tmp_path):
     delay_s = 0.5
     node = TrajectoryNode(
-        context=ros_context, cli_args=node_args(tmp_path, start_mode="on_controller_ready", start_delay_s=delay_s)
+        context=ros_context,
+        cli_args=node_args(tmp_path, start_mode="on_controller_ready", start_delay_s=delay_s),
     )
     executor = SingleThreadedExecutor(context=ros_context)
     fake = FakeControllerAndClock(ros_context)
@@ -179,7 +196,9 @@ def test_each_controller_ready_starts_a_run_stamped_in_sim_time(ros_context, pla
         second_start_s, _ = reference_from_msg(listener.trajectories[1], planned.joint_names)
         assert first_start_s < second_start_s <= fake.sim_time_s + delay_s
         assert spin_until(executor, lambda: len(listener.tool_paths) >= 2, timeout_s=20.0)
-        assert tool_path_from_msg(listener.tool_paths[1]).start_time_s == pytest.approx(second_start_s, abs=1e-9)
+        assert tool_path_from_msg(listener.tool_paths[1]).start_time_s == pytest.approx(
+            second_start_s, abs=1e-9
+        )
         assert node.runs_started == 2
     finally:
         executor.shutdown()
@@ -193,7 +212,8 @@ def test_each_controller_ready_starts_a_run_stamped_in_sim_time(ros_context, pla
     [
         (
             {"trajectory": {"rectangle": {"centre_m": [3.5, 0.0, 1.2]}}},
-            r"the configured trajectory cannot be planned: tool target \(3\.7598, -0\.5000, 1\.0500\) m .* unreachable",
+            r"the configured trajectory cannot be planned: "
+            r"tool target \(3\.7598, -0\.5000, 1\.0500\) m .* unreachable",
         ),
         ({"start_mode": "whenever"}, r"'start_mode' must be one of \['at_time', 'on_controller_ready'\]"),
         ({"start_dely_s": 0.5}, r"unknown parameter\(s\) start_dely_s"),

@@ -128,7 +128,8 @@ class ToolIk:
     def _converged(self, error: np.ndarray) -> bool:
         s = self.settings
         return bool(
-            np.linalg.norm(error[:3]) <= s.position_tolerance_m and np.linalg.norm(error[3:]) <= s.orientation_tolerance_rad
+            np.linalg.norm(error[:3]) <= s.position_tolerance_m
+            and np.linalg.norm(error[3:]) <= s.orientation_tolerance_rad
         )
 
     def check_position_limits(self, q: np.ndarray, context: str) -> None:
@@ -136,11 +137,15 @@ class ToolIk:
         margin = self.settings.position_margin_rad
         lower, upper = self._model.lowerPositionLimit, self._model.upperPositionLimit
         for i, name in enumerate(self._names):
-            for side, limit, distance in (("lower", lower[i], q[i] - lower[i]), ("upper", upper[i], upper[i] - q[i])):
+            for side, limit, distance in (
+                ("lower", lower[i], q[i] - lower[i]),
+                ("upper", upper[i], upper[i] - q[i]),
+            ):
                 if distance < margin:
                     where = "beyond" if distance < 0.0 else f"within the {margin} rad margin of"
                     raise JointLimitError(
-                        f"{name} = {q[i]:.4f} rad {context} is {where} its {side} position limit {limit:.4f} rad"
+                        f"{name} = {q[i]:.4f} rad {context} is {where} its {side} position limit "
+                        f"{limit:.4f} rad"
                     )
 
     def solve_path(self, times_s: np.ndarray, positions_m: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -165,8 +170,9 @@ class ToolIk:
                 worst = int(np.argmax(step / allowed))
                 if step[worst] > allowed[worst]:
                     raise BranchJumpError(
-                        f"{self._names[worst]} moves {step[worst]:.4f} rad between t = {times_s[k - 1]:.3f} s "
-                        f"and{label}, more than twice its speed limit {velocity_limit[worst]:.3f} rad/s allows: "
+                        f"{self._names[worst]} moves {step[worst]:.4f} rad between "
+                        f"t = {times_s[k - 1]:.3f} s and{label}, more than twice its speed limit "
+                        f"{velocity_limit[worst]:.3f} rad/s allows: "
                         f"the IK left its branch (or the path is far too fast there)"
                     )
             solutions[k] = q = q_next

@@ -84,7 +84,12 @@ class Rectangle:
         half_u, half_v = 0.5 * long_side_m * u, 0.5 * short_side_m * v
         centre = np.asarray(centre_m, dtype=float)
         corners = np.array(
-            [centre - half_u - half_v, centre + half_u - half_v, centre + half_u + half_v, centre - half_u + half_v]
+            [
+                centre - half_u - half_v,
+                centre + half_u - half_v,
+                centre + half_u + half_v,
+                centre - half_u + half_v,
+            ]
         )
         return cls.from_corners(corners)
 
@@ -97,7 +102,9 @@ class Rectangle:
         edges = np.roll(corners, -1, axis=0) - corners
         lengths = np.linalg.norm(edges, axis=1)
         if np.min(lengths) <= tolerance_m:
-            raise PathError(f"rectangle edge {int(np.argmin(lengths))} has zero length: corners {corners.tolist()}")
+            raise PathError(
+                f"rectangle edge {int(np.argmin(lengths))} has zero length: corners {corners.tolist()}"
+            )
         # Opposite edges equal and opposite <=> parallelogram; plus one right angle <=> rectangle.
         for i in (0, 1):
             gap = np.linalg.norm(edges[i] + edges[i + 2])
@@ -148,7 +155,9 @@ class ToolPath:
         if self.waypoints_m.shape != (self.boundary_times_ms.size, 3):
             raise PathError("one waypoint per segment boundary is needed")
         if self.boundary_times_ms[0] != 0 or not np.all(np.diff(self.boundary_times_ms) > 0):
-            raise PathError(f"segment boundaries must rise strictly from 0 ms, got {self.boundary_times_ms.tolist()}")
+            raise PathError(
+                f"segment boundaries must rise strictly from 0 ms, got {self.boundary_times_ms.tolist()}"
+            )
         self.rotation = np.asarray(rotation, dtype=float)
         self.boundary_times_s = self.boundary_times_ms / 1000.0
 
@@ -186,7 +195,9 @@ class ToolPath:
         return self.derivative(t_s, 0)
 
 
-def plan_tool_path(rectangle: Rectangle, rotation: np.ndarray, timing: PathTiming, time_quantum_ms: int) -> ToolPath:
+def plan_tool_path(
+    rectangle: Rectangle, rotation: np.ndarray, timing: PathTiming, time_quantum_ms: int
+) -> ToolPath:
     """Dwell at corner 0, the four edges (with a dwell at each intermediate corner), dwell at the end.
 
     Every duration is rounded up to a multiple of ``time_quantum_ms``; rounding up keeps the
@@ -214,7 +225,9 @@ def plan_tool_path(rectangle: Rectangle, rotation: np.ndarray, timing: PathTimin
             dwell(timing.corner_dwell_s)
         waypoints.append(corners[(edge + 1) % 4])
         durations_ms.append(
-            quantised_ms(edge_duration_s(float(length), timing.peak_speed_m_per_s, timing.peak_acceleration_m_per_s2))
+            quantised_ms(
+                edge_duration_s(float(length), timing.peak_speed_m_per_s, timing.peak_acceleration_m_per_s2)
+            )
         )
     dwell(timing.end_dwell_s)
     boundaries = np.concatenate([[0], np.cumsum(durations_ms)])

@@ -78,7 +78,8 @@ class TrajectorySettings:
         check_step_ms = read.integer(PREFIX + "check_step_ms", minimum=1)
         if knot_spacing_ms % check_step_ms:
             raise ParameterError(
-                f"'{PREFIX}check_step_ms' ({check_step_ms}) must divide '{PREFIX}knot_spacing_ms' ({knot_spacing_ms})"
+                f"'{PREFIX}check_step_ms' ({check_step_ms}) must divide "
+                f"'{PREFIX}knot_spacing_ms' ({knot_spacing_ms})"
             )
         return cls(
             rectangle=rectangle,
@@ -140,7 +141,9 @@ class PlannedTrajectory:
 def plan(settings: TrajectorySettings, robot: FlexibleJointRobot) -> PlannedTrajectory:
     """Plan and verify the reference; raises an :class:`~fjrc_controller.ik.IkError`,
     :class:`~fjrc_controller.path.PathError` or :class:`ReferenceAccuracyError` naming the problem."""
-    path = plan_tool_path(settings.rectangle, settings.tool_rotation, settings.timing, settings.knot_spacing_ms)
+    path = plan_tool_path(
+        settings.rectangle, settings.tool_rotation, settings.timing, settings.knot_spacing_ms
+    )
     knot_times_ms = np.arange(0, path.duration_ms + 1, settings.knot_spacing_ms, dtype=np.int64)
     if knot_times_ms.size > MAX_KNOTS:
         raise ParameterError(
@@ -168,7 +171,8 @@ def plan(settings: TrajectorySettings, robot: FlexibleJointRobot) -> PlannedTraj
         k, j = np.unravel_index(int(np.argmax(over)), over.shape)
         raise JointLimitError(
             f"{names[j]} reaches {abs(qd[k, j]):.3f} rad/s at t = {check_times_s[k]:.3f} s, over "
-            f"{settings.joint_speed_limit_fraction} x its speed limit {robot.velocity_limit_rad_per_s[j]:.3f} rad/s: "
+            f"{settings.joint_speed_limit_fraction} x its speed limit "
+            f"{robot.velocity_limit_rad_per_s[j]:.3f} rad/s: "
             f"lower '{PREFIX}timing.peak_speed_m_per_s' or move the rectangle"
         )
 
@@ -184,9 +188,9 @@ def plan(settings: TrajectorySettings, robot: FlexibleJointRobot) -> PlannedTraj
     worst = int(np.argmax(position_error))
     if position_error[worst] > settings.tool_tolerance_m:
         raise ReferenceAccuracyError(
-            f"forward kinematics of the reference is {position_error[worst] * 1e3:.4f} mm from the tool path at "
-            f"t = {check_times_s[worst]:.3f} s, more than {settings.tool_tolerance_m * 1e3} mm: lower "
-            f"'{PREFIX}knot_spacing_ms' ({settings.knot_spacing_ms})"
+            f"forward kinematics of the reference is {position_error[worst] * 1e3:.4f} mm from the tool "
+            f"path at t = {check_times_s[worst]:.3f} s, more than {settings.tool_tolerance_m * 1e3} mm: "
+            f"lower '{PREFIX}knot_spacing_ms' ({settings.knot_spacing_ms})"
         )
     edges = path.moving_segments
     corner_indices = [edges[0]] + [i + 1 for i in edges]
@@ -210,7 +214,9 @@ def plan_reference(params: ParameterReader, robot: FlexibleJointRobot) -> Planne
     return plan(TrajectorySettings.from_parameters(params), robot)
 
 
-def plan_from_files(robot: FlexibleJointRobot, paths: Iterable[str | PathLike] | None = None) -> PlannedTrajectory:
+def plan_from_files(
+    robot: FlexibleJointRobot, paths: Iterable[str | PathLike] | None = None
+) -> PlannedTrajectory:
     """The reference the trajectory node would publish, planned offline (synthesis, metrics, tests).
 
     ``paths`` default to ``config/robot.yaml`` and ``config/trajectory.yaml``; unknown

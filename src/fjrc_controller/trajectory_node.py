@@ -23,15 +23,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from nav_msgs.msg import Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from nav_msgs.msg import Path
 from std_msgs.msg import Bool
 from trajectory_msgs.msg import JointTrajectory
 
 from fjrc_controller.ik import IkError
 from fjrc_controller.path import PathError
-from fjrc_controller.trajectory import NODE_NAME, PlannedTrajectory, ReferenceAccuracyError, TrajectorySettings, plan
+from fjrc_controller.trajectory import (
+    NODE_NAME,
+    PlannedTrajectory,
+    ReferenceAccuracyError,
+    TrajectorySettings,
+    plan,
+)
 from fjrc_msgs_bridge.node_params import node_parameters, run_node
 from fjrc_msgs_bridge.tool_path import tool_path_msg
 from fjrc_msgs_bridge.trajectory import trajectory_msg
@@ -80,14 +86,19 @@ class TrajectoryNode(Node):
         try:
             self.planned: PlannedTrajectory = plan(trajectory_settings, robot)
         except (IkError, PathError, ReferenceAccuracyError) as error:
-            raise ParameterError(f"{NODE_NAME}: the configured trajectory cannot be planned: {error}") from error
+            raise ParameterError(
+                f"{NODE_NAME}: the configured trajectory cannot be planned: {error}"
+            ) from error
         p = self.planned
         self.get_logger().info(
             f"planned {p.duration_s:.3f} s, {p.knot_times_ms.size} knots, tool within "
-            f"{p.max_tool_deviation_m * 1e3:.2e} mm of the rectangle, start q = {np.round(p.start_position_rad, 4).tolist()}"
+            f"{p.max_tool_deviation_m * 1e3:.2e} mm of the rectangle, "
+            f"start q = {np.round(p.start_position_rad, 4).tolist()}"
         )
         step_ms = self.settings.tool_path_step_ms
-        self._tool_path_times_s = np.union1d(np.arange(0, p.path.duration_ms, step_ms), [p.path.duration_ms]) / 1000.0
+        self._tool_path_times_s = (
+            np.union1d(np.arange(0, p.path.duration_ms, step_ms), [p.path.duration_ms]) / 1000.0
+        )
         self._tool_path_positions_m = p.desired_tool_position(self._tool_path_times_s)
         self.runs_started = 0
         self._start_requested = False

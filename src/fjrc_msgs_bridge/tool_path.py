@@ -36,7 +36,8 @@ def tool_path_msg(
     orientation_xyzw: np.ndarray,
     frame_id: str,
 ) -> Path:
-    """Path of the tool at ``times_s`` (N,) s after ``start_time_s``, positions (N, 3), one orientation (4,)."""
+    """Path of the tool at ``times_s`` (N,) s after ``start_time_s``: positions (N, 3), one orientation (4,)
+    as x, y, z, w."""
     positions_m = np.asarray(positions_m, dtype=float)
     times_s = np.asarray(times_s, dtype=float)
     if positions_m.shape != (times_s.size, 3):
@@ -69,7 +70,10 @@ def tool_path_from_msg(msg: Path) -> ToolPathSamples:
         raise MessageRejected("stamps", "pose stamps must start at or after header.stamp and rise strictly")
     positions = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in msg.poses])
     orientations = np.array(
-        [[p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w] for p in msg.poses]
+        [
+            [p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w]
+            for p in msg.poses
+        ]
     )
     if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(orientations))):
         raise MessageRejected("non_finite", "the tool path contains non-finite values")

@@ -27,7 +27,9 @@ from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.stamps import duration_msg, nanoseconds_from_time, time_msg
 
 
-def trajectory_msg(reference: SplineReference, joint_names: Sequence[str], start_time_s: float) -> JointTrajectory:
+def trajectory_msg(
+    reference: SplineReference, joint_names: Sequence[str], start_time_s: float
+) -> JointTrajectory:
     msg = JointTrajectory()
     msg.header.stamp = time_msg(start_time_s)
     msg.joint_names = list(joint_names)
@@ -35,7 +37,9 @@ def trajectory_msg(reference: SplineReference, joint_names: Sequence[str], start
     accelerations = reference.evaluate(reference.times_s, 2)
     velocities[0], velocities[-1] = reference.start_velocity, reference.end_velocity
     accelerations[0], accelerations[-1] = reference.start_acceleration, reference.end_acceleration
-    for t, position, velocity, acceleration in zip(reference.times_s, reference.positions_rad, velocities, accelerations):
+    for t, position, velocity, acceleration in zip(
+        reference.times_s, reference.positions_rad, velocities, accelerations
+    ):
         point = JointTrajectoryPoint()
         point.positions = position.tolist()
         point.velocities = velocity.tolist()
@@ -59,7 +63,9 @@ def reference_from_msg(msg: JointTrajectory, joint_names: Sequence[str]) -> tupl
     positions = np.empty((len(msg.points), n))
     for i, point in enumerate(msg.points):
         if len(point.positions) != n:
-            raise MessageRejected("field_size", f"point {i} has {len(point.positions)} positions, expected {n}")
+            raise MessageRejected(
+                "field_size", f"point {i} has {len(point.positions)} positions, expected {n}"
+            )
         times[i] = nanoseconds_from_time(point.time_from_start) / 1e9
         positions[i] = np.asarray(point.positions, dtype=float)[order]
     ends = []
