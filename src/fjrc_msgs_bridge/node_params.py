@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+import yaml
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -35,9 +36,37 @@ def default_parameter_files(node_files: Sequence[str]) -> list[Path]:
     return [config_dir() / "robot.yaml"] + [config_dir() / name for name in node_files]
 
 
+def node_name_of(node_files: Sequence[str]) -> str:
+    """The node block named in the node's own parameter files (the one that is not ``/**``)."""
+    for path in default_parameter_files(node_files)[1:]:
+        if not path.is_file():
+            continue
+        document = yaml.safe_load(path.read_text()) or {}
+        names = [str(key).lstrip("/") for key in document if str(key) != "/**"]
+        if names:
+            return names[0]
+    raise ParameterError(f"none of {list(node_files)} has a block for a named node")
+
+
+def node_specific_overrides(args: Sequence[str], node_name: str) -> list[str]:
+    """Rewrite ``-p name:=value`` as ``-p node_name:name:=value``.
+
+    rcl files a bare ``-p`` under ``/**``, and a node's own block in a parameter file
+    wins over ``/**`` whatever the order, so without this a user's ``-p`` override of a
+    key from the node's YAML would be silently ignored.
+    """
+    out = list(args)
+    for i in range(len(out) - 1):
+        if out[i] in ("-p", "--param") and ":=" in out[i + 1]:
+            name = out[i + 1].split(":=", 1)[0]
+            if ":" not in name:
+                out[i + 1] = f"{node_name}:{out[i + 1]}"
+    return out
+
+
 def with_default_parameter_files(args: Sequence[str], node_files: Sequence[str]) -> list[str]:
     """Append ``--ros-args --params-file`` for our config unless the user gave any."""
-    args = list(args)
+    args = node_specific_overrides(args, node_name_of(node_files))
     if "--params-file" in args:
         return args
     extra = []
