@@ -1,0 +1,39 @@
+# fjrc-sim: the flexible-joint plant of equations (1)-(2) (src/fjrc_sim/simulator.py).
+# The robot itself (URDF, payload, drives) comes from robot.yaml; scenarios override plant.*.
+fjrc_sim:
+  ros__parameters:
+    # lockstep: each accepted command advances one control period (deterministic, as fast as
+    # the loop goes); realtime: a wall-clock timer at the control rate, last command held.
+    mode: lockstep
+    control_period_s: 0.001
+    # RK4 sub-steps per control period; 0 = the fewest that keep the damping RK4 adds to the
+    # stiffest elastic mode of the simulated plant below auto_substeps_max_damping_ratio
+    # (3 for the nominal 165 kg plant, 7 with no payload: see fjrc-sim --print-modes).
+    substeps: 0
+    # 1e-5 is 1/20 or less of the lightest physical modal damping ratio of the 165 kg plants
+    # (2e-4 to 5e-4 over the workspace); with no payload the wrist mode has only about 2e-5.
+    auto_substeps_max_damping_ratio: 1.0e-5
+    # start at rest here, springs wound so that K (theta - q) = G(q): the first point of the
+    # default reference (config/trajectory.yaml), so the controller starts without an error
+    initial_q_rad: [-0.262635, 0.361993, -0.133238, 0.0, -1.075565, 0.262635]
+    plant:
+      # the "true" plant = the nominal model scaled (the paper's 30 % uncertainty); the
+      # controller never sees these
+      link_inertia_scale: 1.0
+      payload_mass_kg: 165.0
+      stiffness_scale: 1.0   # one number or a list of 6
+      damping_scale: 1.0     # one number or a list of 6
+    # realtime mode: with no command for this long (wall time) the drives hold the motors
+    command_timeout_s: 0.05
+    hold:
+      # motor-side position hold plus gravity through the springs (simulator.py docstring)
+      bandwidth_hz: 10.0
+      damping_ratio: 1.0
+    divergence:
+      joint_limit_margin_rad: 0.5
+      speed_limit_factor: 3.0
+      elastic_torque_limit_factor: 3.0
+    # stop with exit code 0 at this sim time; 0 = run until stopped
+    duration_s: 0.0
+    lockstep_republish_period_s: 0.1
+    diagnostics_period_s: 1.0

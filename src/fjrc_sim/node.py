@@ -1,0 +1,205 @@
+"""``fjrc-sim``: the simulator node (``fjrc_sim``) around :class:`fjrc_sim.simulator.Simulator`.
+
+Subscribes ``/effort_controller/commands`` (6 motor torques); publishes ``/clock``, then
+``/joint_states`` (link side: q, q', elastic torque h) and ``/motor_states`` (motor side:
+theta, theta', applied torque), all stamped in simulated time, and its counters on
+``/diagnostics``. The simulator is the clock source: it runs on wall time itself and refuses
+``use_sim_time: true``.
+
+- ``mode: lockstep``: the initial state is published at start and again every
+  ``lockstep_republish_period_s`` (wall) until the first command, so late subscribers get it;
+  then each accepted command advances one control period and the new state is published.
+- ``mode: realtime``: a wall timer at the control rate advances with the last command held;
+  with none yet, or none for ``command_timeout_s``, the motors hold (simulator.py).
+
+A command of the wrong length or with a non-finite value is rejected (counted per check,
+warned about at most once a second) and the last good one stays. A diverged state is never
+published: the node logs why and stops with exit code 1. With ``duration_s`` > 0 it stops
+with exit code 0 once sim time reaches it.
+
+``fjrc-sim --print-modes [--q q1,..,q6] [--ros-args --params-file ...]`` prints the elastic
+modes of the simulated plant and the integrator choice, and exits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+from collections.abc import Sequence
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from fjrc_msgs_bridge.commands import command_from_msg
+from fjrc_msgs_bridge.diagnostics import ERROR, OK, WARN, diagnostics_msg
+from fjrc_msgs_bridge.errors import MessageRejected
+from fjrc_msgs_bridge.node_params import NodeStop, default_parameter_files, node_parameters, run_node
+from fjrc_msgs_bridge.sim_states import ClockFiller, JointStateFiller
+from fjrc_sim.config import ParameterError, ParameterReader, load_parameter_files
+from fjrc_sim.modes import elastic_modes, format_modes
+from fjrc_sim.robot import N_JOINTS, RobotDescription
+from fjrc_sim.simulator import SimulationDiverged, Simulator, SimulatorConfig, build_plant_robot, choose_substeps
+
+NODE_NAME = "fjrc_sim"
+PARAMETER_FILES = ["simulator.yaml"]
+COMMAND_TOPIC = "/effort_controller/commands"
+
+
+def read_configuration(params: dict) -> tuple[RobotDescription, SimulatorConfig]:
+    """Robot description and simulator configuration from a flat parameter mapping."""
+    read = ParameterReader(params, NODE_NAME)
+    if read.boolean("use_sim_time", False):
+        raise ParameterError(f"{NODE_NAME}: 'use_sim_time' must be false: the simulator publishes /clock")
+    description = RobotDescription.from_parameters(read)
+    config = SimulatorConfig.from_parameters(read)
+    read.reject_unknown()
+    return description, config
+
+
+class SimulatorNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True, **kwargs)
+        description, self.config = read_configuration(node_parameters(self))
+        self.sim = Simulator(self.config, description)
+        self.rejected: Counter[str] = Counter()
+        self._stiffness = self.sim.robot.stiffness_nm_per_rad
+        self._duration_ns = round(self.config.duration_s * 1e9)
+        self._diagnostics_period_ns = round(self.config.diagnostics_period_s * 1e9)
+        self._next_diagnostics_ns = self._diagnostics_period_ns
+
+        qos = QoSProfile(depth=10)  # reliable: a lost state would stall the lockstep loop
+        self._clock_pub = self.create_publisher(Clock, "/clock", qos)
+        self._link_pub = self.create_publisher(JointState, "/joint_states", qos)
+        self._motor_pub = self.create_publisher(JointState, "/motor_states", qos)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos)
+        self._clock_msg = ClockFiller()
+        self._link_msg = JointStateFiller(description.joint_names)
+        self._motor_msg = JointStateFiller(description.joint_names)
+        self.create_subscription(Float64MultiArray, COMMAND_TOPIC, self._on_command, qos)
+
+        self._republish_timer = None
+        if self.config.mode == "lockstep":
+            self._republish_timer = self.create_timer(self.config.lockstep_republish_period_s, self._publish_state)
+        else:
+            self.create_timer(self.config.control_period_s, self._on_realtime_tick)
+        scaling = self.config.plant
+        self.get_logger().info(
+            f"{self.config.mode} mode, plant: link inertia x{scaling.link_inertia_scale:g}, payload "
+            f"{scaling.payload_mass_kg:g} kg, stiffness x{scaling.stiffness_scale.tolist()}, damping "
+            f"x{scaling.damping_scale.tolist()}; {self.sim.integrator.summary(self.config.control_period_s)}"
+        )
+        self._publish_state()
+
+    # -- callbacks --------------------------------------------------------------------
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        try:
+            command = command_from_msg(msg, N_JOINTS)
+        except MessageRejected as error:
+            self.rejected[error.check] += 1
+            self.get_logger().warning(
+                f"rejected command ({error}); keeping the last good one", throttle_duration_sec=1.0
+            )
+            return
+        if self.config.mode == "realtime":
+            self.sim.submit(command, time.monotonic())
+            return
+        if self._republish_timer is not None:
+            self.destroy_timer(self._republish_timer)
+            self._republish_timer = None
+        self._advance(command)
+
+    def _on_realtime_tick(self) -> None:
+        self._advance(None)
+
+    def _advance(self, command: np.ndarray | None) -> None:
+        try:
+            if command is None:
+                self.sim.advance_realtime(time.monotonic())
+            else:
+                self.sim.advance(command)
+        except SimulationDiverged as error:
+            reason = f"simulation diverged, stopping: {error}"
+            self.get_logger().fatal(reason)
+            self._publish_diagnostics(ERROR, reason)
+            raise NodeStop(1, reason) from error
+        self._publish_state()
+        now_ns = self.sim.time_ns
+        if self._duration_ns and now_ns >= self._duration_ns:
+            reason = f"reached duration_s = {self.config.duration_s:g} s of sim time"
+            self._publish_diagnostics(OK, reason)
+            raise NodeStop(0, reason)
+        if now_ns >= self._next_diagnostics_ns:
+            self._next_diagnostics_ns += self._diagnostics_period_ns
+            self._publish_diagnostics()
+
+    # -- publishing -------------------------------------------------------------------
+    def _publish_state(self) -> None:
+        stamp = self.sim.time_ns
+        x = self.sim.plant.state_vector
+        n = N_JOINTS
+        q, theta = x[:n], x[2 * n : 3 * n]
+        elastic = self._stiffness * (theta - q)
+        self._clock_pub.publish(self._clock_msg.fill(stamp))
+        self._link_pub.publish(self._link_msg.fill(stamp, q, x[n : 2 * n], elastic))
+        self._motor_pub.publish(self._motor_msg.fill(stamp, theta, x[3 * n :], self.sim.applied_torque))
+
+    def counters(self) -> dict[str, int | float]:
+        """Everything the node counts, as published on /diagnostics."""
+        values: dict[str, int | float] = {
+            "sim_time_s": self.sim.time_s,
+            "substeps": self.sim.integrator.substeps,
+            "rejected_messages": sum(self.rejected.values()),
+        }
+        values.update({f"rejected_{check}": count for check, count in sorted(self.rejected.items())})
+        for name, count in zip(self.sim.robot.description.joint_names, self.sim.saturations):
+            values[f"saturated_periods_{name}"] = int(count)
+        values["hold_periods"] = self.sim.hold_periods
+        values["command_timeouts"] = self.sim.command_timeouts
+        return values
+
+    def _publish_diagnostics(self, level: bytes | None = None, message: str = "") -> None:
+        counters = self.counters()
+        if level is None:
+            troubled = counters["rejected_messages"] or self.sim.saturations.any() or self.sim.command_timeouts
+            level = WARN if troubled else OK
+        self._diagnostics_pub.publish(diagnostics_msg(self.sim.time_s, NODE_NAME, counters, level, message))
+
+
+def print_modes(argv: Sequence[str]) -> int:
+    """``--print-modes``: elastic modes of the simulated plant at a pose, then exit."""
+    parser = argparse.ArgumentParser(prog="fjrc-sim --print-modes", description=print_modes.__doc__)
+    parser.add_argument("--print-modes", action="store_true")
+    parser.add_argument("--q", help="pose q1,..,q6 in rad (default: initial_q_rad)")
+    ours, ros_args = parser.parse_known_args(argv)
+    files = [ros_args[i + 1] for i, arg in enumerate(ros_args[:-1]) if arg == "--params-file"]
+    try:
+        description, config = read_configuration(
+            load_parameter_files(files or default_parameter_files(PARAMETER_FILES), NODE_NAME)
+        )
+        q = config.initial_q_rad
+        if ours.q is not None:
+            q = np.array([float(v) for v in ours.q.split(",")])
+            if q.shape != (N_JOINTS,):
+                raise ParameterError(f"--q needs {N_JOINTS} comma-separated angles, got {ours.q!r}")
+        robot = build_plant_robot(description, config.plant)
+        integrator = choose_substeps(robot, config)
+    except (ParameterError, ValueError) as error:
+        print(f"fjrc-sim: {error}", file=sys.stderr)
+        return 2
+    print(format_modes(elastic_modes(robot, q), config.control_period_s, integrator.substeps))
+    print(f"over the workspace: {integrator.summary(config.control_period_s)}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv if argv is None else argv)
+    if "--print-modes" in args:
+        return print_modes(args[1:])
+    return run_node(SimulatorNode, PARAMETER_FILES, args)

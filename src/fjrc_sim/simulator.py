@@ -1,0 +1,321 @@
+"""The simulator core (no rclpy): configuration, torque saturation, hold, divergence, time.
+
+One :class:`Simulator` owns the "true" plant (the nominal robot with the scenario's scale
+factors) and advances it by one control period per call, with the motor torque held over
+the period (zero-order hold, as a drive applies a 1 kHz command).
+
+Hold (realtime mode, no command yet or none for ``command_timeout_s``): the drives switch
+to a motor-side position hold, as an industrial drive does when its command stream stops,
+and keep the motors where they were when the hold began:
+
+    tau_hold = G(q) + J (w_h^2 (theta_hold - theta) - 2 zeta_h w_h theta')
+
+``G(q)`` is the plant's own gravity, carried through the springs, so that in the steady
+state K (theta_hold - q) = G(q) and the arm hangs still on the motors near where it was.
+The PD acts on the motor side only (a drive's own encoder); link vibration is damped
+through the springs by the motor-side damping ``2 zeta_h w_h J``. Hold torques saturate
+like any other torque. A fresh command ends the hold at once (the controller is then in
+charge of any transient).
+
+Divergence: after each period the state is checked for non-finite values and against
+bounds (joint range plus a margin, a multiple of the speed limits for link and motor, a
+multiple of the torque limits for the elastic torque). A failing step is not committed:
+:class:`SimulationDiverged` is raised with the reason, and the simulator keeps the last
+good state and refuses to advance further.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fjrc_sim.config import ParameterError, ParameterReader
+from fjrc_sim.modes import RK4_ACCURATE_OMEGA_H, highest_angular_frequency, rk4_added_damping_ratio, rk4_substeps, sample_poses
+from fjrc_sim.plant import FlexibleJointPlant, PlantState
+from fjrc_sim.robot import N_JOINTS, FlexibleJointRobot, RobotDescription
+
+MODES = ("lockstep", "realtime")
+# Poses sampled inside the joint limits, besides the initial one, when looking for the
+# stiffest mode: the wrist frequencies vary by 2x over the workspace (see fjrc_sim.modes).
+POSES_FOR_STIFFEST_MODE = 64
+
+
+class SimulationDiverged(RuntimeError):
+    """The plant state became non-finite or left its bounds; the step was not committed."""
+
+
+@dataclass(frozen=True)
+class PlantScaling:
+    """Scenario scale factors that make the simulated ("true") plant from the nominal model."""
+
+    link_inertia_scale: float
+    payload_mass_kg: float
+    stiffness_scale: np.ndarray  # (6,)
+    damping_scale: np.ndarray  # (6,)
+
+
+@dataclass(frozen=True)
+class HoldGains:
+    """Motor-side position hold when commands stop (see the module docstring)."""
+
+    bandwidth_hz: float
+    damping_ratio: float
+
+
+@dataclass(frozen=True)
+class DivergenceBounds:
+    joint_limit_margin_rad: float  # allowed excursion beyond the URDF joint range
+    speed_limit_factor: float  # |q'|, |theta'| <= factor * URDF velocity limit
+    elastic_torque_limit_factor: float  # |h| <= factor * drive torque limit
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """What ``config/simulator.yaml`` says (node ``fjrc_sim``), validated."""
+
+    mode: str
+    control_period_s: float
+    substeps: int  # RK4 sub-steps per period; 0 = choose from the stiffest mode
+    auto_substeps_max_damping_ratio: float  # bound on the damping RK4 may add (auto only)
+    initial_q_rad: np.ndarray  # (6,)
+    plant: PlantScaling
+    command_timeout_s: float  # realtime: hold after this long without a command (wall time)
+    hold: HoldGains
+    divergence: DivergenceBounds
+    duration_s: float  # stop at this sim time; 0 = run forever
+    lockstep_republish_period_s: float  # lockstep: wall period of re-publishing until the first command
+    diagnostics_period_s: float  # sim time between /diagnostics messages
+
+    @property
+    def control_period_ns(self) -> int:
+        return round(self.control_period_s * 1e9)
+
+    @classmethod
+    def from_parameters(cls, read: ParameterReader) -> "SimulatorConfig":
+        period = read.number("control_period_s", positive=True)
+        if abs(period * 1e9 - round(period * 1e9)) > 1e-6:
+            raise ParameterError(f"'control_period_s' must be a whole number of nanoseconds, got {period}")
+        substeps = read.integer("substeps", minimum=0)
+        config = cls(
+            mode=read.string("mode", choices=MODES),
+            control_period_s=period,
+            substeps=substeps,
+            auto_substeps_max_damping_ratio=read.number("auto_substeps_max_damping_ratio", positive=True),
+            initial_q_rad=read.vector("initial_q_rad", N_JOINTS),
+            plant=PlantScaling(
+                link_inertia_scale=read.number("plant.link_inertia_scale", positive=True),
+                payload_mass_kg=read.number("plant.payload_mass_kg", non_negative=True),
+                stiffness_scale=read.vector("plant.stiffness_scale", N_JOINTS, positive=True),
+                damping_scale=read.vector("plant.damping_scale", N_JOINTS, non_negative=True),
+            ),
+            command_timeout_s=read.number("command_timeout_s", positive=True),
+            hold=HoldGains(
+                bandwidth_hz=read.number("hold.bandwidth_hz", positive=True),
+                damping_ratio=read.number("hold.damping_ratio", positive=True),
+            ),
+            divergence=DivergenceBounds(
+                joint_limit_margin_rad=read.number("divergence.joint_limit_margin_rad", non_negative=True),
+                speed_limit_factor=read.number("divergence.speed_limit_factor", positive=True),
+                elastic_torque_limit_factor=read.number("divergence.elastic_torque_limit_factor", positive=True),
+            ),
+            duration_s=read.number("duration_s", non_negative=True),
+            lockstep_republish_period_s=read.number("lockstep_republish_period_s", positive=True),
+            diagnostics_period_s=read.number("diagnostics_period_s", positive=True),
+        )
+        return config
+
+
+def build_plant_robot(description: RobotDescription, scaling: PlantScaling) -> FlexibleJointRobot:
+    """The simulated robot: nominal description with the scenario's scale factors."""
+    return FlexibleJointRobot.build(
+        description,
+        link_inertia_scale=scaling.link_inertia_scale,
+        payload_mass_kg=scaling.payload_mass_kg,
+        stiffness_scale=scaling.stiffness_scale,
+        damping_scale=scaling.damping_scale,
+    )
+
+
+@dataclass(frozen=True)
+class IntegratorChoice:
+    """Sub-steps per control period and what they mean for the stiffest mode."""
+
+    substeps: int
+    max_angular_frequency_rad_s: float  # over the initial pose and the sampled poses
+    omega_h: float  # w_max * sub-step, rad
+    added_damping_ratio: float  # RK4's on the stiffest mode
+
+    def summary(self, period_s: float) -> str:
+        return (
+            f"RK4, {self.substeps} sub-steps of {period_s / self.substeps * 1e6:.1f} us per "
+            f"{period_s * 1e3:g} ms period; stiffest mode {self.max_angular_frequency_rad_s:.0f} rad/s "
+            f"({self.max_angular_frequency_rad_s / (2 * math.pi):.0f} Hz): w h = {self.omega_h:.3f}, "
+            f"RK4 adds a damping ratio of {self.added_damping_ratio:.1e}"
+        )
+
+
+def choose_substeps(robot: FlexibleJointRobot, config: SimulatorConfig) -> IntegratorChoice:
+    """Sub-steps from the stiffest free elastic mode of the plant actually simulated.
+
+    ``substeps: 0`` takes the fewest with w_max h <= 1 and an added damping ratio at most
+    ``auto_substeps_max_damping_ratio``; an explicit count is accepted if w_max h <= 1.
+    """
+    poses = [config.initial_q_rad] + sample_poses(robot, POSES_FOR_STIFFEST_MODE)
+    w_max = highest_angular_frequency(robot, poses)
+    if config.substeps == 0:
+        substeps = rk4_substeps(w_max, config.control_period_s, config.auto_substeps_max_damping_ratio)
+    else:
+        substeps = config.substeps
+        omega_h = w_max * config.control_period_s / substeps
+        if omega_h > RK4_ACCURATE_OMEGA_H:
+            needed = math.ceil(w_max * config.control_period_s / RK4_ACCURATE_OMEGA_H)
+            raise ParameterError(
+                f"'substeps': {substeps} sub-steps give w_max h = {omega_h:.2f} on this plant's stiffest mode "
+                f"({w_max:.0f} rad/s), above {RK4_ACCURATE_OMEGA_H}: use at least {needed}, or 0 to choose"
+            )
+    omega_h = w_max * config.control_period_s / substeps
+    return IntegratorChoice(substeps, w_max, omega_h, float(rk4_added_damping_ratio(omega_h)))
+
+
+class Simulator:
+    """Advances the true plant one control period at a time (see the module docstring)."""
+
+    def __init__(self, config: SimulatorConfig, description: RobotDescription) -> None:
+        self.config = config
+        self.robot = build_plant_robot(description, config.plant)
+        q0 = config.initial_q_rad
+        low, high = self.robot.lower_limit_rad, self.robot.upper_limit_rad
+        if np.any(q0 < low) or np.any(q0 > high):
+            raise ParameterError(f"'initial_q_rad' {q0.tolist()} is outside the joint limits {low} .. {high}")
+        self.integrator = choose_substeps(self.robot, config)
+        self.plant = FlexibleJointPlant.at_rest(self.robot, q0)
+        self._period_s = config.control_period_ns * 1e-9
+        self._torque_limit = description.drives.torque_limit_nm.copy()
+        self._hold_stiffness = self.robot.reflected_inertia_kg_m2 * (2 * math.pi * config.hold.bandwidth_hz) ** 2
+        self._hold_damping = (
+            self.robot.reflected_inertia_kg_m2 * 2 * config.hold.damping_ratio * 2 * math.pi * config.hold.bandwidth_hz
+        )
+        self._bounds = self._divergence_bounds()
+        self.step_count = 0
+        self.applied_torque = self.robot.gravity(q0)  # what the drives apply: holds the arm at rest
+        self.saturations = np.zeros(N_JOINTS, dtype=np.int64)  # periods each joint's torque was clipped
+        self.hold_periods = 0
+        self.command_timeouts = 0
+        self._command: np.ndarray | None = None
+        self._command_time_s = -math.inf
+        self._hold_theta: np.ndarray | None = None
+        self._diverged: str | None = None
+
+    # -- time -------------------------------------------------------------------------
+    @property
+    def time_ns(self) -> int:
+        return self.step_count * self.config.control_period_ns
+
+    @property
+    def time_s(self) -> float:
+        return self.time_ns * 1e-9
+
+    @property
+    def holding(self) -> bool:
+        return self._hold_theta is not None
+
+    @property
+    def state(self) -> PlantState:
+        return self.plant.state
+
+    # -- stepping ---------------------------------------------------------------------
+    def advance(self, command: np.ndarray) -> None:
+        """One control period with motor torques ``command`` (6,), Nm, saturated per joint."""
+        self._hold_theta = None
+        self._integrate(command)
+
+    def submit(self, command: np.ndarray, now_s: float) -> None:
+        """Realtime mode: a new command (6,), Nm, received at wall time ``now_s``."""
+        self._command = np.array(command, dtype=float)
+        self._command_time_s = now_s
+
+    def advance_realtime(self, now_s: float) -> None:
+        """Realtime mode: one period with the last command, or the hold if it is missing or stale."""
+        fresh = self._command is not None and now_s - self._command_time_s <= self.config.command_timeout_s
+        if fresh:
+            self.advance(self._command)
+            return
+        if self._hold_theta is None:
+            if self._command is not None:
+                self.command_timeouts += 1
+            self._hold_theta = self.plant.state_vector[2 * N_JOINTS : 3 * N_JOINTS].copy()
+        self.hold_periods += 1
+        self._integrate(self.hold_torque())
+
+    def hold_torque(self) -> np.ndarray:
+        """tau_hold of the module docstring at the current state (before saturation), Nm."""
+        s = self.plant.state
+        target = s.theta if self._hold_theta is None else self._hold_theta
+        return self.robot.gravity(s.q) + self._hold_stiffness * (target - s.theta) - self._hold_damping * s.theta_dot
+
+    def _integrate(self, torque: np.ndarray) -> None:
+        if self._diverged is not None:
+            raise SimulationDiverged(f"the simulation diverged earlier ({self._diverged}); it cannot advance")
+        clipped = np.minimum(np.maximum(torque, -self._torque_limit), self._torque_limit)
+        saturated = clipped != torque
+        if saturated.any():
+            self.saturations += saturated
+        before = self.plant.state
+        self.plant.advance(clipped, self._period_s, self.integrator.substeps)
+        reason = self._check_state()
+        if reason is not None:
+            self._diverged = f"t = {(self.step_count + 1) * self._period_s:.3f} s: {reason}"
+            self.plant.state = before
+            raise SimulationDiverged(self._diverged)
+        self.applied_torque = clipped
+        self.step_count += 1
+
+    # -- divergence ---------------------------------------------------------------------
+    def _divergence_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(check matrix, centre, half-width): the state is sane iff |C x - centre| <= half-width."""
+        n = N_JOINTS
+        d = self.config.divergence
+        eye, zero = np.eye(n), np.zeros((n, n))
+        k = np.diag(self.robot.stiffness_nm_per_rad)
+        # rows: q, q', theta', h = K (theta - q)
+        matrix = np.block(
+            [
+                [eye, zero, zero, zero],
+                [zero, eye, zero, zero],
+                [zero, zero, zero, eye],
+                [-k, zero, k, zero],
+            ]
+        )
+        low, high = self.robot.lower_limit_rad, self.robot.upper_limit_rad
+        speed = d.speed_limit_factor * self.robot.velocity_limit_rad_per_s
+        centre = np.concatenate([(low + high) / 2, np.zeros(3 * n)])
+        half_width = np.concatenate(
+            [
+                (high - low) / 2 + d.joint_limit_margin_rad,
+                speed,
+                speed,
+                d.elastic_torque_limit_factor * self._torque_limit,
+            ]
+        )
+        return matrix, centre, half_width
+
+    def _check_state(self) -> str | None:
+        """None if the state is finite and inside its bounds, otherwise why not."""
+        matrix, centre, half_width = self._bounds
+        x = self.plant.state_vector
+        deviation = np.abs(matrix @ x - centre)
+        if (deviation <= half_width).all():  # False for NaN
+            return None
+        if not np.all(np.isfinite(x)):
+            return "the plant state is not finite"
+        names = self.robot.description.joint_names
+        quantities = ("link position [rad]", "link speed [rad/s]", "motor speed [rad/s]", "elastic torque [Nm]")
+        value = matrix @ x
+        index = int(np.argmax(deviation - half_width))
+        quantity, joint = quantities[index // N_JOINTS], names[index % N_JOINTS]
+        return (
+            f"{quantity} of {joint} is {value[index]:.4g}, outside "
+            f"[{centre[index] - half_width[index]:.4g}, {centre[index] + half_width[index]:.4g}]"
+        )
