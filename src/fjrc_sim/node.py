@@ -27,7 +27,8 @@ import argparse
 import sys
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -42,31 +43,34 @@ from fjrc_msgs_bridge.diagnostics import ERROR, OK, WARN, diagnostics_msg
 from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.node_params import NodeStop, default_parameter_files, node_parameters, run_node
 from fjrc_msgs_bridge.sim_states import ClockFiller, JointStateFiller
-from fjrc_sim.config import ParameterError, ParameterReader, load_parameter_files
+from fjrc_sim.config import ParameterError, load_parameter_files
 from fjrc_sim.modes import elastic_modes, format_modes
 from fjrc_sim.robot import N_JOINTS, RobotDescription
-from fjrc_sim.simulator import SimulationDiverged, Simulator, SimulatorConfig, build_plant_robot, choose_substeps
+from fjrc_sim.simulator import (
+    NODE_NAME,
+    SimulationDiverged,
+    Simulator,
+    SimulatorConfig,
+    build_plant_robot,
+    choose_substeps,
+    read_configuration,
+)
 
-NODE_NAME = "fjrc_sim"
 PARAMETER_FILES = ["simulator.yaml"]
 COMMAND_TOPIC = "/effort_controller/commands"
 
 
-def read_configuration(params: dict) -> tuple[RobotDescription, SimulatorConfig]:
-    """Robot description and simulator configuration from a flat parameter mapping."""
-    read = ParameterReader(params, NODE_NAME)
-    if read.boolean("use_sim_time", False):
+def read_node_configuration(params: Mapping[str, Any]) -> tuple[SimulatorConfig, RobotDescription]:
+    """As :func:`fjrc_sim.simulator.read_configuration`, and the simulator keeps wall time."""
+    if params.get("use_sim_time", False) is not False:
         raise ParameterError(f"{NODE_NAME}: 'use_sim_time' must be false: the simulator publishes /clock")
-    description = RobotDescription.from_parameters(read)
-    config = SimulatorConfig.from_parameters(read)
-    read.reject_unknown()
-    return description, config
+    return read_configuration(params)
 
 
 class SimulatorNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True, **kwargs)
-        description, self.config = read_configuration(node_parameters(self))
+        self.config, description = read_node_configuration(node_parameters(self))
         self.sim = Simulator(self.config, description)
         self.rejected: Counter[str] = Counter()
         self._stiffness = self.sim.robot.stiffness_nm_per_rad
@@ -180,7 +184,7 @@ def print_modes(argv: Sequence[str]) -> int:
     ours, ros_args = parser.parse_known_args(argv)
     files = [ros_args[i + 1] for i, arg in enumerate(ros_args[:-1]) if arg == "--params-file"]
     try:
-        description, config = read_configuration(
+        config, description = read_node_configuration(
             load_parameter_files(files or default_parameter_files(PARAMETER_FILES), NODE_NAME)
         )
         q = config.initial_q_rad

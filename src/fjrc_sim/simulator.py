@@ -27,15 +27,19 @@ good state and refuses to advance further.
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from fjrc_sim.config import ParameterError, ParameterReader
+from fjrc_sim.config import ParameterError, ParameterReader, config_dir, load_parameter_files
 from fjrc_sim.modes import RK4_ACCURATE_OMEGA_H, highest_angular_frequency, rk4_added_damping_ratio, rk4_substeps, sample_poses
 from fjrc_sim.plant import FlexibleJointPlant, PlantState
 from fjrc_sim.robot import N_JOINTS, FlexibleJointRobot, RobotDescription
 
+NODE_NAME = "fjrc_sim"
 MODES = ("lockstep", "realtime")
 # Poses sampled inside the joint limits, besides the initial one, when looking for the
 # stiffest mode: the wrist frequencies vary by 2x over the workspace (see fjrc_sim.modes).
@@ -127,6 +131,16 @@ class SimulatorConfig:
         return config
 
 
+def read_configuration(params: Mapping[str, Any]) -> tuple["SimulatorConfig", RobotDescription]:
+    """Simulator configuration and robot description from the node's flat parameters;
+    any parameter neither reads is rejected by name."""
+    read = ParameterReader(params, NODE_NAME)
+    description = RobotDescription.from_parameters(read)
+    config = SimulatorConfig.from_parameters(read)
+    read.reject_unknown()
+    return config, description
+
+
 def build_plant_robot(description: RobotDescription, scaling: PlantScaling) -> FlexibleJointRobot:
     """The simulated robot: nominal description with the scenario's scale factors."""
     return FlexibleJointRobot.build(
@@ -208,6 +222,18 @@ class Simulator:
         self._hold_theta: np.ndarray | None = None
         self._diverged: str | None = None
 
+    @classmethod
+    def from_files(
+        cls, extra_files: Iterable[str | os.PathLike] = (), overrides: Mapping[str, Any] | None = None
+    ) -> "Simulator":
+        """The simulator the node would build, without ROS: ``config/robot.yaml``,
+        ``config/simulator.yaml``, then ``extra_files`` (e.g. a scenario), then ``overrides``
+        (flat dotted names, e.g. ``{"plant.payload_mass_kg": 0.0}``); unknown keys are rejected."""
+        files = [config_dir() / "robot.yaml", config_dir() / "simulator.yaml", *extra_files]
+        params = load_parameter_files(files, NODE_NAME)
+        params.update(overrides or {})
+        return cls(*read_configuration(params))
+
     # -- time -------------------------------------------------------------------------
     @property
     def time_ns(self) -> int:
@@ -218,8 +244,9 @@ class Simulator:
         return self.time_ns * 1e-9
 
     @property
-    def holding(self) -> bool:
-        return self._hold_theta is not None
+    def hold_theta(self) -> np.ndarray | None:
+        """Motor positions being held (6,), rad, or None when commands are in charge."""
+        return None if self._hold_theta is None else self._hold_theta.copy()
 
     @property
     def state(self) -> PlantState:
