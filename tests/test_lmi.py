@@ -29,7 +29,7 @@ def design(**overrides) -> lmi.DesignSettings:
         lmi_margin=1e-6,
         q_margin=1e-3,
         shape_ratio_min=0.5,
-        robust_bandwidth_rad_per_s=10.0,
+        robust_bandwidth_rad_per_s=np.full(N, 10.0),
     )
     values.update(overrides)
     return lmi.DesignSettings(**values)
@@ -189,7 +189,7 @@ def test_a_posteriori_check_catches_a_p_certified_only_at_too_few_vertices(dynam
     vertices = lmi.build_vertices(dynamics, region, lmi.VertexGrid((1, 1, 1, 1, 1, 1), 1))  # centre only
     settings = design(
         method="shaped", h_weight=np.array([300.0, 300.0, 300.0, 30.0, 30.0, 30.0]), lmi_margin=1e-4,
-        robust_bandwidth_rad_per_s=30.0,
+        robust_bandwidth_rad_per_s=np.full(N, 30.0),
     )
     n_centre, _ = dynamics.at(region.centre_rad[None], np.array([1.0]))
     solver = lmi.ActiveSetSolver(vertices, settings, lmi.scaling(n_centre[0], settings.R, 30.0))
@@ -281,7 +281,7 @@ def test_hash_changes_when_any_input_changes(robot_description, tmp_path):
         "method": dict(design=design(method="shaped")),
         "H": dict(design=design(h_weight=np.full(N, 101.0))),
         "R": dict(design=design(r_weight=np.full(N, 1.1))),
-        "bandwidth": dict(design=design(robust_bandwidth_rad_per_s=11.0)),
+        "bandwidth": dict(design=design(robust_bandwidth_rad_per_s=np.array([10.0] * 5 + [11.0]))),
         "margin": dict(design=design(lmi_margin=2e-6)),
         "backoff": dict(design=design(gamma_backoff=0.03)),
         "check seed": dict(check=lmi.CheckSettings(samples=100, seed=1, refine_rounds=1, refine_points=4)),

@@ -18,9 +18,10 @@ box exactly; over q (trigonometric) and over the inertia scale (F is quadratic i
 (18) is bilinear in (N, Cn)) a vertex grid is no proof, hence the a-posteriori check
 (:func:`verify_region`) on random states.
 
-Scaling: the solver variable is Q~ with Q = L Q~ L^T, L = N_c^-1 R^-1 / sqrt(omega),
-N_c = N at the centre of the region. Q~ = I is the P that gives the robust gain
-(R^T R)^-1 N_c^-1 P = omega N_c (a decay rate omega on every axis of s at the centre),
+Scaling: the solver variable is Q~ with Q = L Q~ L^T, L = N_c^-1 R^-1 Omega^-1/2,
+N_c = N at the centre of the region, Omega = diag(omega_j) (R diagonal). Q~ = I is
+P_ref = N_c R Omega R N_c, the P whose robust gain is (R^T R)^-1 N_c^-1 P_ref = Omega N_c
+(at the centre, s_j decays at omega_j rad/s: a per-axis robust bandwidth),
 so Q~ is of order one whenever the gain is of the order the law wants, and the problem
 is well scaled without a magic factor.
 
@@ -29,8 +30,8 @@ Two designs (``method``):
   Nothing in (20) then fixes the size of P: for gamma > |R| every small enough Q is
   feasible, so the gain is whatever point the solver returns.
 - ``shaped``: the same LMIs with ratio I <= Q~ <= I (ratio = ``shape_ratio_min``), i.e.
-  P_ref <= P <= P_ref / ratio: the robust gain is pinned between omega N_c and
-  omega N_c / ratio; omega (``robust_bandwidth_rad_per_s``) is the knob that picks the gain
+  P_ref <= P <= P_ref / ratio: the robust gain is pinned between Omega N_c and
+  Omega N_c / ratio; Omega (``robust_bandwidth_rad_per_s``) is the knob that picks the gain
   scale while staying certified. Each solve maximises the margin d of (20) <= -d I
   (d >= lmi_margin), which keeps the certificate valid between the vertices.
 
@@ -176,7 +177,7 @@ class DesignSettings:
     lmi_margin: (20) is imposed as <= -lmi_margin I, in the units of (R^T R)^-1.
     q_margin: paper: Q~ >= q_margin I (Q~ dimensionless).
     shape_ratio_min: shaped: ratio I <= Q~ <= I.
-    robust_bandwidth_rad_per_s: omega of the scaling L, and the target of ``shaped``.
+    robust_bandwidth_rad_per_s (6,): Omega of the scaling L, and the target of ``shaped``.
     gamma_backoff: the certificate is solved at gamma* (1 + gamma_backoff), gamma* the smallest
     feasible gamma, so that it keeps a margin between the vertices.
     """
@@ -191,12 +192,12 @@ class DesignSettings:
     lmi_margin: float
     q_margin: float
     shape_ratio_min: float
-    robust_bandwidth_rad_per_s: float
+    robust_bandwidth_rad_per_s: np.ndarray
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ParameterError(f"design: method must be one of {list(METHODS)}, got {self.method!r}")
-        for name in ("h_weight", "r_weight"):
+        for name in ("h_weight", "r_weight", "robust_bandwidth_rad_per_s"):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != (N_JOINTS,):
                 raise ParameterError(f"design: '{name}' must have {N_JOINTS} entries")
@@ -209,7 +210,7 @@ class DesignSettings:
             )
         if not 0.0 < self.gamma_rel_tol < 1.0 or self.gamma_backoff < 0.0:
             raise ParameterError("design: gamma_rel_tol must be in (0, 1) and gamma_backoff >= 0")
-        if not (self.lmi_margin > 0.0 and 0.0 < self.q_margin < 1.0 and self.robust_bandwidth_rad_per_s > 0.0):
+        if not (self.lmi_margin > 0.0 and 0.0 < self.q_margin < 1.0 and np.all(self.robust_bandwidth_rad_per_s > 0.0)):
             raise ParameterError("design: need lmi_margin > 0, 0 < q_margin < 1, robust_bandwidth_rad_per_s > 0")
         if not 0.0 < self.shape_ratio_min <= 1.0:
             raise ParameterError(f"design: shape_ratio_min must be in (0, 1], got {self.shape_ratio_min}")
@@ -276,7 +277,7 @@ def read_design(read: ParameterReader, prefix: str = "lmi.design") -> DesignSett
         lmi_margin=read.number(f"{prefix}.lmi_margin", positive=True),
         q_margin=read.number(f"{prefix}.q_margin", positive=True),
         shape_ratio_min=read.number(f"{prefix}.shape_ratio_min", positive=True),
-        robust_bandwidth_rad_per_s=read.number(f"{prefix}.robust_bandwidth_rad_per_s", positive=True),
+        robust_bandwidth_rad_per_s=read.vector(f"{prefix}.robust_bandwidth_rad_per_s", N_JOINTS, positive=True),
     )
 
 
@@ -409,9 +410,10 @@ def max_eigenvalue(matrices: np.ndarray) -> np.ndarray:
     return np.linalg.eigvalsh(0.5 * (matrices + np.swapaxes(matrices, -1, -2)))[..., -1]
 
 
-def scaling(N_centre: np.ndarray, R: np.ndarray, bandwidth_rad_per_s: float) -> np.ndarray:
-    """L with Q = L Q~ L^T; Q~ = I gives the robust gain (R^T R)^-1 N_c^-1 P = omega N_c."""
-    return np.linalg.inv(N_centre) @ np.linalg.inv(R) / np.sqrt(bandwidth_rad_per_s)
+def scaling(N_centre: np.ndarray, R: np.ndarray, bandwidth_rad_per_s: np.ndarray | float) -> np.ndarray:
+    """L with Q = L Q~ L^T; Q~ = I gives the robust gain (R^T R)^-1 N_c^-1 P = Omega N_c (R diagonal)."""
+    omega = np.broadcast_to(np.asarray(bandwidth_rad_per_s, dtype=float), (N_centre.shape[0],))
+    return np.linalg.inv(N_centre) @ np.linalg.inv(R) @ np.diag(omega**-0.5)
 
 
 def robust_gain(P: np.ndarray, N: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -870,6 +872,15 @@ def load_certificate(path: str | Path, expected_hash: str) -> Certificate:
     return certificate
 
 
+def holds_18(certificate: Certificate, N: np.ndarray, Cn: np.ndarray) -> np.ndarray:
+    """Whether (18) holds with the certificate's P at given matrices N, Cn (B, 6, 6): (B,) bool.
+
+    For run metrics: the share of control ticks whose visited (q, q') the certificate covers.
+    """
+    values = max_eigenvalue(inequality_18(certificate.Q, N, Cn, certificate.gamma, certificate.H, certificate.R))
+    return values <= 0.0
+
+
 # ----------------------------------------------------------------------------- the whole synthesis
 
 
@@ -986,3 +997,17 @@ def synthesize(inputs: SynthesisInputs, progress: Progress = print) -> Certifica
         P=P, Q=Q, gamma=gamma, H=design.H, R=design.R, input_hash=inputs.hash, vertex_count=vertices.count,
         metadata=metadata,
     )
+
+
+def time_one_solve(inputs: SynthesisInputs, vertex_count: int, seed: int = 0) -> SolveResult:
+    """One feasibility solve of (20) over ``vertex_count`` vertices drawn from the configured set
+    (the benchmark's ``lmi_solve_s``), at gamma_upper, where the design is feasible."""
+    dynamics = RegionDynamics(inputs.description)
+    vertices = build_vertices(dynamics, inputs.region, inputs.grid)
+    if vertex_count > vertices.count:
+        raise ValueError(f"the configured vertex set has {vertices.count} vertices, asked for {vertex_count}")
+    chosen = np.sort(np.random.default_rng(seed).choice(vertices.count, vertex_count, replace=False))
+    subset = VertexSet(*(getattr(vertices, name)[chosen] for name in ("N", "Cn", "q", "qd", "theta")))
+    n_centre, _ = dynamics.at(inputs.region.centre_rad[None, :], np.array([1.0]))
+    L = scaling(n_centre[0], inputs.design.R, inputs.design.robust_bandwidth_rad_per_s)
+    return LmiProblem(subset, inputs.design, L).solve(inputs.design.gamma_upper)

@@ -120,6 +120,13 @@ def expected_hash(params: Mapping[str, Any] | ParameterReader) -> str:
     return resolve_inputs(params)[0].hash
 
 
+def load_configured_certificate(params: Mapping[str, Any] | ParameterReader) -> Certificate:
+    """The certificate at ``lmi.certificate_path`` if it was made for exactly this configuration;
+    a CertificateError telling to rerun fjrc-synthesize otherwise (the controller node's check)."""
+    inputs, config = resolve_inputs(params)
+    return load_certificate(config.certificate_path, inputs.hash)
+
+
 def default_parameter_files() -> list[Path]:
     return [config_dir() / "robot.yaml", config_dir() / "lmi.yaml"]
 
@@ -216,4 +223,12 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["SynthesisConfig", "ensure_certificate", "expected_hash", "main", "read_certificate", "resolve_inputs"]
+__all__ = [
+    "SynthesisConfig",
+    "ensure_certificate",
+    "expected_hash",
+    "load_configured_certificate",
+    "main",
+    "read_certificate",
+    "resolve_inputs",
+]

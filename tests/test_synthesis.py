@@ -1,0 +1,130 @@
+"""fjrc-synthesize end to end on a small configuration, the stale-file refusal, and ensure_certificate."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from fjrc_controller import lmi, synthesis
+from fjrc_sim.config import config_dir, load_parameter_files
+
+
+def small_lmi_yaml(tmp_path: Path, **design_changes) -> Path:
+    """config/lmi.yaml with an 8-vertex region (2 q points x 4 velocity corners) and a short check."""
+    document = yaml.safe_load((config_dir() / "lmi.yaml").read_text())
+    settings = document["/**"]["ros__parameters"]["lmi"]
+    settings["certificate_path"] = str(tmp_path / "certificate.npz")
+    settings["region"].update(
+        source="config",
+        q_min_rad=[-0.3, -0.2, -0.5, -0.1, -1.3, -0.3],
+        q_max_rad=[0.3, 0.3, -0.1, 0.1, -1.0, 0.3],
+        qd_max_rad_per_s=[0.4, 0.4, 0.0, 0.0, 0.0, 0.0],
+        link_inertia_scale=[0.9, 1.1],
+    )
+    settings["vertices"].update(points_per_joint=[1, 2, 1, 1, 1, 1], inertia_scale_points=1)
+    settings["design"].update(
+        method="shaped", h_weight=[300.0, 300.0, 300.0, 30.0, 30.0, 30.0], robust_bandwidth_rad_per_s=30.0
+    )
+    settings["design"].update(design_changes)
+    settings["check"].update(samples=300, refine_rounds=1)
+    path = tmp_path / "lmi.yaml"
+    path.write_text(yaml.safe_dump(document))
+    return path
+
+
+def cli_args(lmi_yaml: Path) -> list[str]:
+    return ["--params-file", str(config_dir() / "robot.yaml"), "--params-file", str(lmi_yaml)]
+
+
+def params_of(lmi_yaml: Path) -> dict:
+    return load_parameter_files([config_dir() / "robot.yaml", lmi_yaml], synthesis.NODE_NAME)
+
+
+def test_synthesize_writes_a_certificate_that_check_accepts(tmp_path, capsys):
+    lmi_yaml = small_lmi_yaml(tmp_path)
+    out = tmp_path / "out" / "cert.npz"
+    assert synthesis.main(cli_args(lmi_yaml) + ["--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "8 vertices" in printed and "a-posteriori (18)" in printed and "gamma=" in printed
+
+    certificate = lmi.load_certificate(out, synthesis.expected_hash(params_of(lmi_yaml)))
+    assert certificate.vertex_count >= 8
+    np.testing.assert_allclose(certificate.P @ certificate.Q, np.eye(6), atol=1e-8)
+    # shaped design: P_ref <= P <= P_ref / shape_ratio_min, within the solver's tolerance
+    assert certificate.metadata["margins"]["q_scaled_min_eig"] >= 0.5 * (1 - 1e-6)
+    assert certificate.metadata["margins"]["ineq18_region_worst"] >= 0.0
+
+    assert synthesis.main(cli_args(lmi_yaml) + ["--out", str(out), "--check"]) == 0
+    assert "valid" in capsys.readouterr().out
+
+
+def test_check_refuses_a_certificate_made_for_another_configuration(tmp_path, capsys):
+    out = tmp_path / "cert.npz"
+    assert synthesis.main(cli_args(small_lmi_yaml(tmp_path)) + ["--out", str(out)]) == 0
+    capsys.readouterr()
+    changed = small_lmi_yaml(tmp_path, h_weight=[310.0, 300.0, 300.0, 30.0, 30.0, 30.0])
+    assert synthesis.main(cli_args(changed) + ["--out", str(out), "--check"]) == 1
+    error = capsys.readouterr().err
+    assert "stale" in error and "rerun fjrc-synthesize" in error
+
+
+def test_stale_message_tells_to_rerun_fjrc_synthesize(tmp_path):
+    out = tmp_path / "cert.npz"
+    assert synthesis.main(cli_args(small_lmi_yaml(tmp_path)) + ["--out", str(out)]) == 0
+    changed = params_of(small_lmi_yaml(tmp_path, gamma_backoff=0.05))
+    with pytest.raises(lmi.CertificateError, match=r"stale.*rerun fjrc-synthesize"):
+        lmi.load_certificate(out, synthesis.expected_hash(changed))
+
+
+def test_ensure_certificate_synthesises_only_when_missing_or_stale(tmp_path, monkeypatch):
+    params = params_of(small_lmi_yaml(tmp_path))
+    messages: list[str] = []
+    path = synthesis.ensure_certificate(params, progress=messages.append)
+    assert path == tmp_path / "certificate.npz" and path.is_file()
+    assert any("synthesising" in m for m in messages)
+
+    def must_not_run(*_args, **_kwargs):
+        raise AssertionError("synthesised although the stored certificate is valid")
+
+    monkeypatch.setattr(synthesis, "synthesize", must_not_run)
+    assert synthesis.ensure_certificate(params, progress=messages.append) == path
+    monkeypatch.undo()
+
+    stale = params_of(small_lmi_yaml(tmp_path, gamma_backoff=0.05))
+    before = path.stat().st_mtime_ns
+    synthesis.ensure_certificate(stale, progress=messages.append)
+    assert path.stat().st_mtime_ns != before
+    lmi.load_certificate(path, synthesis.expected_hash(stale))
+
+
+def test_infeasible_design_exits_1_naming_the_gamma_tried(tmp_path, capsys):
+    lmi_yaml = small_lmi_yaml(tmp_path, gamma_lower=0.1, gamma_upper=0.5)
+    assert synthesis.main(cli_args(lmi_yaml) + ["--out", str(tmp_path / "c.npz")]) == 1
+    assert "smallest 0.5" in capsys.readouterr().err
+    assert not (tmp_path / "c.npz").exists()
+
+
+@pytest.mark.parametrize(
+    "change, named",
+    [
+        (dict(h_wieght=[1.0] * 6), "lmi.design.h_wieght"),
+        (dict(method="optimal"), "lmi.design.method"),
+        (dict(r_weight=[1.0] * 5), "lmi.design.r_weight"),
+        (dict(shape_ratio_min=1.5), "shape_ratio_min"),
+    ],
+)
+def test_bad_configuration_exits_2_naming_the_key(tmp_path, capsys, change, named):
+    assert synthesis.main(cli_args(small_lmi_yaml(tmp_path, **change)) + ["--out", str(tmp_path / "c.npz")]) == 2
+    assert named in capsys.readouterr().err
+
+
+def test_committed_certificate_matches_the_configuration():
+    """config/lmi/certificate.npz is what a fresh clone starts with: it must not be stale."""
+    params = load_parameter_files(synthesis.default_parameter_files(), synthesis.NODE_NAME)
+    inputs, config = synthesis.resolve_inputs(params)
+    certificate = lmi.load_certificate(config.certificate_path, inputs.hash)
+    assert certificate.metadata["margins"]["ineq18_region_worst"] >= 0.0
+    assert certificate.metadata["check_states"] >= 10_000
