@@ -42,7 +42,12 @@ def test_free_modes_agree_with_the_state_space_eigenvalues(nominal_robot):
     zero, eye = np.zeros((6, 6)), np.eye(6)
     m_inv_k, j_inv_k = np.linalg.solve(m, k), np.linalg.solve(j, k)
     a = np.block(
-        [[zero, eye, zero, zero], [-m_inv_k, zero, m_inv_k, zero], [zero, zero, zero, eye], [j_inv_k, zero, -j_inv_k, zero]]
+        [
+            [zero, eye, zero, zero],
+            [-m_inv_k, zero, m_inv_k, zero],
+            [zero, zero, zero, eye],
+            [j_inv_k, zero, -j_inv_k, zero],
+        ]
     )
     frequencies = np.sort(np.linalg.eigvals(a).imag)
     elastic_hz = frequencies[frequencies > 1e-3] / (2 * np.pi)  # rigid modes sit at 0 (double)
@@ -94,7 +99,12 @@ def test_rk4_substeps_is_the_fewest_that_meet_the_bound():
 def test_print_modes_prints_both_sets_and_the_step(capsys):
     assert main(["fjrc-sim", "--print-modes", "--q", "0,0,0,0,-0.5,0"]) == 0
     out = capsys.readouterr().out
-    for heading in ("locked-motor modes [Hz]", "free elastic modes [Hz]", "highest angular frequency", "sub-steps"):
+    for heading in (
+        "locked-motor modes [Hz]",
+        "free elastic modes [Hz]",
+        "highest angular frequency",
+        "sub-steps",
+    ):
         assert heading in out
     locked_line = next(line for line in out.splitlines() if line.startswith("locked-motor"))
     assert 5.0 <= float(locked_line.split(":")[1].split()[0]) <= 20.0

@@ -93,7 +93,9 @@ def test_integrator_does_not_damp_the_stiffest_elastic_mode(nominal_simulator, r
     for substeps in (nominal_simulator.integrator.substeps, 1):
         predicted = 1.0 - np.exp(-2.0 * rk4_added_damping_ratio(w * PERIOD_S / substeps) * w * 1.0)
         assert oscillation_energy_loss(substeps) == pytest.approx(predicted, rel=1e-2)
-    assert oscillation_energy_loss(nominal_simulator.integrator.substeps) <= 1.0 - np.exp(-2.0 * bound * w * 1.0)
+    assert oscillation_energy_loss(nominal_simulator.integrator.substeps) <= 1.0 - np.exp(
+        -2.0 * bound * w * 1.0
+    )
 
 
 def dop853_reference(plant: FlexibleJointPlant, torque, periods: int) -> np.ndarray:
@@ -104,7 +106,13 @@ def dop853_reference(plant: FlexibleJointPlant, torque, periods: int) -> np.ndar
     for i in range(periods):
         tau = torque(i * PERIOD_S)
         x = solve_ivp(
-            lambda t, y: plant.derivative(y, tau), (0.0, PERIOD_S), x, method="DOP853", rtol=1e-12, atol=1e-12
+            lambda t, y, tau: plant.derivative(y, tau),
+            (0.0, PERIOD_S),
+            x,
+            args=(tau,),
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-12,
         ).y[:, -1]
         states.append(x)
     return np.array(states)
@@ -166,7 +174,9 @@ def test_very_stiff_joints_approach_the_rigid_model(robot_description):
 
     y = np.concatenate([Q_TEST, np.zeros(6)])
     for i in range(100):
-        y = solve_ivp(rigid, (0.0, PERIOD_S), y, args=(torque(i * PERIOD_S),), method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
+        y = solve_ivp(
+            rigid, (0.0, PERIOD_S), y, args=(torque(i * PERIOD_S),), method="DOP853", rtol=1e-12, atol=1e-12
+        ).y[:, -1]
     motion = np.max(np.abs(y[:6] - Q_TEST))
 
     def gap(stiffness_scale: float, substeps: int) -> float:
@@ -203,7 +213,9 @@ def test_scenario_scaling_changes_the_simulated_dynamics(robot_description):
     # links and payload-free arm 1.3 times heavier: M and G scale exactly by 1.3
     expected_link = np.linalg.solve(1.3 * empty.mass_matrix(q), k * 1e-4 - 1.3 * empty.gravity(q))
     np.testing.assert_allclose(derivative[6:12], expected_link, rtol=1e-9)
-    expected_motor = (tau - 0.5 * drives.motor_damping_nm_s_per_rad * theta_dot - k * 1e-4) / drives.reflected_inertia_kg_m2
+    expected_motor = (
+        tau - 0.5 * drives.motor_damping_nm_s_per_rad * theta_dot - k * 1e-4
+    ) / drives.reflected_inertia_kg_m2
     np.testing.assert_allclose(derivative[18:], expected_motor, rtol=1e-12)
     # and the payload really is in the nominal plant: gravity on joint 2 differs by far more than 1 %
     loaded = Simulator.from_files()

@@ -67,7 +67,9 @@ def test_substeps_come_from_the_stiffest_mode_and_the_damping_bound():
         choice = simulator.integrator
         assert choice.added_damping_ratio <= bound
         assert choice.omega_h <= 1.0
-        assert rk4_added_damping_ratio(choice.max_angular_frequency_rad_s * 1e-3 / (choice.substeps - 1)) > bound
+        assert (
+            rk4_added_damping_ratio(choice.max_angular_frequency_rad_s * 1e-3 / (choice.substeps - 1)) > bound
+        )
     assert empty.integrator.substeps > loaded.integrator.substeps
     assert Simulator.from_files(overrides={"substeps": 5}).integrator.substeps == 5
 
@@ -111,7 +113,9 @@ def test_realtime_holds_until_the_first_command_and_the_arm_stays_still():
     for i in range(300):
         simulator.advance_realtime(now + i * 1e-3)
     assert simulator.hold_periods == 300 and simulator.command_timeouts == 0
-    np.testing.assert_array_equal(simulator.hold_theta, simulator.plant.at_rest(simulator.robot, q0).state.theta)
+    np.testing.assert_array_equal(
+        simulator.hold_theta, simulator.plant.at_rest(simulator.robot, q0).state.theta
+    )
     np.testing.assert_allclose(simulator.state.q, q0, rtol=0, atol=1e-9)
 
 

@@ -7,7 +7,7 @@ stamp and the three arrays.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from rosgraph_msgs.msg import Clock
@@ -24,7 +24,9 @@ class JointStateFiller:
         self.msg.name = list(joint_names)
         self.msg.header.frame_id = frame_id
 
-    def fill(self, stamp_ns: int, position: np.ndarray, velocity: np.ndarray, effort: np.ndarray) -> JointState:
+    def fill(
+        self, stamp_ns: int, position: np.ndarray, velocity: np.ndarray, effort: np.ndarray
+    ) -> JointState:
         """The message stamped ``stamp_ns`` (sim time, ns) with the given (n,) arrays."""
         stamp = self.msg.header.stamp
         stamp.sec, stamp.nanosec = divmod(stamp_ns, _NS)

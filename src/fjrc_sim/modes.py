@@ -103,7 +103,9 @@ def rk4_substeps(max_angular_frequency_rad_s: float, period_s: float, max_added_
     if max_added_damping_ratio <= 0.0:
         raise ValueError(f"max_added_damping_ratio must be > 0, got {max_added_damping_ratio}")
     substeps = max(1, math.ceil(max_angular_frequency_rad_s * period_s / RK4_ACCURATE_OMEGA_H))
-    while rk4_added_damping_ratio(max_angular_frequency_rad_s * period_s / substeps) > max_added_damping_ratio:
+    while (
+        rk4_added_damping_ratio(max_angular_frequency_rad_s * period_s / substeps) > max_added_damping_ratio
+    ):
         substeps += 1
     return substeps
 

@@ -90,7 +90,9 @@ class SimulatorNode(Node):
 
         self._republish_timer = None
         if self.config.mode == "lockstep":
-            self._republish_timer = self.create_timer(self.config.lockstep_republish_period_s, self._publish_state)
+            self._republish_timer = self.create_timer(
+                self.config.lockstep_republish_period_s, self._publish_state
+            )
         else:
             self.create_timer(self.config.control_period_s, self._on_realtime_tick)
         scaling = self.config.plant
@@ -99,6 +101,7 @@ class SimulatorNode(Node):
             f"{scaling.payload_mass_kg:g} kg, stiffness x{scaling.stiffness_scale.tolist()}, damping "
             f"x{scaling.damping_scale.tolist()}; {self.sim.integrator.summary(self.config.control_period_s)}"
         )
+        self._started_wall_s = time.monotonic()
         self._publish_state()
 
     # -- callbacks --------------------------------------------------------------------
@@ -136,7 +139,11 @@ class SimulatorNode(Node):
         self._publish_state()
         now_ns = self.sim.time_ns
         if self._duration_ns and now_ns >= self._duration_ns:
-            reason = f"reached duration_s = {self.config.duration_s:g} s of sim time"
+            wall_s = time.monotonic() - self._started_wall_s
+            reason = (
+                f"reached duration_s = {self.config.duration_s:g} s of sim time after {wall_s:.2f} s of wall "
+                f"time ({self.config.duration_s / wall_s:.2f}x real time)"
+            )
             self._publish_diagnostics(OK, reason)
             raise NodeStop(0, reason)
         if now_ns >= self._next_diagnostics_ns:
@@ -171,7 +178,9 @@ class SimulatorNode(Node):
     def _publish_diagnostics(self, level: bytes | None = None, message: str = "") -> None:
         counters = self.counters()
         if level is None:
-            troubled = counters["rejected_messages"] or self.sim.saturations.any() or self.sim.command_timeouts
+            troubled = (
+                counters["rejected_messages"] or self.sim.saturations.any() or self.sim.command_timeouts
+            )
             level = WARN if troubled else OK
         self._diagnostics_pub.publish(diagnostics_msg(self.sim.time_s, NODE_NAME, counters, level, message))
 

@@ -9,20 +9,32 @@ solving M.
 
 Why RK4 with a few sub-steps, and how it is made cheap
 -------------------------------------------------------
-The elastic modes are lightly damped oscillations (damping ratio 1e-5 to 1e-2, see
-:mod:`fjrc_sim.modes`), so the method must neither damp them nor shift them: implicit
-or L-stable methods damp them away, and adaptive solvers gain nothing on oscillations
-that never decay. Classic RK4 adds a damping ratio of about (w h)^5 / 144 and a relative
-frequency error of about (w h)^4 / 120 to a mode at w; the number of sub-steps per control
-period is chosen from the stiffest mode of the plant actually simulated
-(:func:`fjrc_sim.modes.rk4_substeps`, used by :class:`fjrc_sim.simulator.Simulator`).
+The elastic modes are lightly damped oscillations (modal damping ratios 2e-4 to 1e-2 with
+the 165 kg payload, down to 2e-5 for the wrist without it), so the method must neither
+damp them nor shift them: implicit or L-stable methods damp them away, and adaptive
+solvers gain nothing on oscillations that never decay. Classic RK4 adds a damping ratio
+of about (w h)^5 / 144 and a relative frequency error of about (w h)^4 / 120 to a mode at
+w. :class:`fjrc_sim.simulator.Simulator` takes the fewest sub-steps per 1 ms period that
+keep the added damping of the stiffest mode of the plant it simulates (over 64 sampled
+poses) at most 1e-5 (:func:`fjrc_sim.modes.rk4_substeps`):
+
+    scenario             stiffest mode            sub-steps   w h     added damping
+    nominal (165 kg)     619 rad/s (99 Hz)            3       0.21    2.6e-6
+    inertia / stiffness  518-730 rad/s                2-3     0.18-0.26  1.4e-6 - 8.0e-6
+    +-30 %
+    payload 0 kg         1766 rad/s (281 Hz)          7       0.25    7.0e-6
+
+Accuracy at these sub-steps, 1 s under a varying torque against DOP853 at 1e-12: 2e-8 rad
+(165 kg) and 5e-7 rad (no payload, the ringing wrist), against 1e-5 required; energy drift
+over 2 s of undamped free swinging: 6e-8 of the peak kinetic energy (tests/test_plant.py).
 
 In one right-hand side only the link acceleration is nonlinear. Everything else
 (q' = v, theta' = theta_dot, the motor equation with tau held over the period) is one
-constant matrix acting on the state augmented with a constant 1, so a stage costs one
-matrix-vector product, the elastic torque as a second small product, one ABA call and a
-copy, on preallocated buffers: about 5 numpy calls instead of about 15. Stage slopes are
-kept and combined with one product at the end of each sub-step.
+constant matrix acting on the state augmented with a constant 1, so a stage costs the
+stage point (2 ufuncs), one matrix-vector product, the elastic torque as a second small
+product, one ABA call and a copy, all on preallocated buffers; the four slopes are
+combined with one product per sub-step. Per sub-step that is about 25 Python-level calls
+instead of about 60, and about 30 % less time (ABA itself is about half of what is left).
 """
 
 from __future__ import annotations
@@ -48,14 +60,14 @@ class PlantState:
     theta: np.ndarray
     theta_dot: np.ndarray
 
-    def copy(self) -> "PlantState":
+    def copy(self) -> PlantState:
         return PlantState(self.q.copy(), self.v.copy(), self.theta.copy(), self.theta_dot.copy())
 
     def as_vector(self) -> np.ndarray:
         return np.concatenate([self.q, self.v, self.theta, self.theta_dot])
 
     @classmethod
-    def from_vector(cls, x: np.ndarray) -> "PlantState":
+    def from_vector(cls, x: np.ndarray) -> PlantState:
         n = x.size // 4
         return cls(x[:n].copy(), x[n : 2 * n].copy(), x[2 * n : 3 * n].copy(), x[3 * n :].copy())
 
@@ -115,13 +127,21 @@ class FlexibleJointPlant:
         # view, the previous stage's slope, the offset c_i h), built once: stage 0 evaluates
         # at x itself, the others at the stage buffer.
         self._stages = [
-            (point, point[q], point[v], self._slopes[i], self._slopes[i, v], self._slopes[i - 1], self._offsets[i])
+            (
+                point,
+                point[q],
+                point[v],
+                self._slopes[i],
+                self._slopes[i, v],
+                self._slopes[i - 1],
+                self._offsets[i],
+            )
             for i, point in enumerate((self._x, self._stage, self._stage, self._stage))
         ]
         self.state = state
 
     @classmethod
-    def at_rest(cls, robot: FlexibleJointRobot, q: np.ndarray) -> "FlexibleJointPlant":
+    def at_rest(cls, robot: FlexibleJointRobot, q: np.ndarray) -> FlexibleJointPlant:
         """Arm still at ``q`` with the springs wound so that K (theta - q) = G(q)."""
         q = np.asarray(q, dtype=float)
         theta = q + robot.gravity(q) / robot.stiffness_nm_per_rad

@@ -35,7 +35,13 @@ from typing import Any
 import numpy as np
 
 from fjrc_sim.config import ParameterError, ParameterReader, config_dir, load_parameter_files
-from fjrc_sim.modes import RK4_ACCURATE_OMEGA_H, highest_angular_frequency, rk4_added_damping_ratio, rk4_substeps, sample_poses
+from fjrc_sim.modes import (
+    RK4_ACCURATE_OMEGA_H,
+    highest_angular_frequency,
+    rk4_added_damping_ratio,
+    rk4_substeps,
+    sample_poses,
+)
 from fjrc_sim.plant import FlexibleJointPlant, PlantState
 from fjrc_sim.robot import N_JOINTS, FlexibleJointRobot, RobotDescription
 
@@ -97,7 +103,7 @@ class SimulatorConfig:
         return round(self.control_period_s * 1e9)
 
     @classmethod
-    def from_parameters(cls, read: ParameterReader) -> "SimulatorConfig":
+    def from_parameters(cls, read: ParameterReader) -> SimulatorConfig:
         period = read.number("control_period_s", positive=True)
         if abs(period * 1e9 - round(period * 1e9)) > 1e-6:
             raise ParameterError(f"'control_period_s' must be a whole number of nanoseconds, got {period}")
@@ -122,7 +128,9 @@ class SimulatorConfig:
             divergence=DivergenceBounds(
                 joint_limit_margin_rad=read.number("divergence.joint_limit_margin_rad", non_negative=True),
                 speed_limit_factor=read.number("divergence.speed_limit_factor", positive=True),
-                elastic_torque_limit_factor=read.number("divergence.elastic_torque_limit_factor", positive=True),
+                elastic_torque_limit_factor=read.number(
+                    "divergence.elastic_torque_limit_factor", positive=True
+                ),
             ),
             duration_s=read.number("duration_s", non_negative=True),
             lockstep_republish_period_s=read.number("lockstep_republish_period_s", positive=True),
@@ -131,7 +139,7 @@ class SimulatorConfig:
         return config
 
 
-def read_configuration(params: Mapping[str, Any]) -> tuple["SimulatorConfig", RobotDescription]:
+def read_configuration(params: Mapping[str, Any]) -> tuple[SimulatorConfig, RobotDescription]:
     """Simulator configuration and robot description from the node's flat parameters;
     any parameter neither reads is rejected by name."""
     read = ParameterReader(params, NODE_NAME)
@@ -207,9 +215,16 @@ class Simulator:
         self.plant = FlexibleJointPlant.at_rest(self.robot, q0)
         self._period_s = config.control_period_ns * 1e-9
         self._torque_limit = description.drives.torque_limit_nm.copy()
-        self._hold_stiffness = self.robot.reflected_inertia_kg_m2 * (2 * math.pi * config.hold.bandwidth_hz) ** 2
+        self._hold_stiffness = (
+            self.robot.reflected_inertia_kg_m2 * (2 * math.pi * config.hold.bandwidth_hz) ** 2
+        )
         self._hold_damping = (
-            self.robot.reflected_inertia_kg_m2 * 2 * config.hold.damping_ratio * 2 * math.pi * config.hold.bandwidth_hz
+            self.robot.reflected_inertia_kg_m2
+            * 2
+            * config.hold.damping_ratio
+            * 2
+            * math.pi
+            * config.hold.bandwidth_hz
         )
         self._bounds = self._divergence_bounds()
         self.step_count = 0
@@ -225,7 +240,7 @@ class Simulator:
     @classmethod
     def from_files(
         cls, extra_files: Iterable[str | os.PathLike] = (), overrides: Mapping[str, Any] | None = None
-    ) -> "Simulator":
+    ) -> Simulator:
         """The simulator the node would build, without ROS: ``config/robot.yaml``,
         ``config/simulator.yaml``, then ``extra_files`` (e.g. a scenario), then ``overrides``
         (flat dotted names, e.g. ``{"plant.payload_mass_kg": 0.0}``); unknown keys are rejected."""
@@ -280,7 +295,11 @@ class Simulator:
         """tau_hold of the module docstring at the current state (before saturation), Nm."""
         s = self.plant.state
         target = s.theta if self._hold_theta is None else self._hold_theta
-        return self.robot.gravity(s.q) + self._hold_stiffness * (target - s.theta) - self._hold_damping * s.theta_dot
+        return (
+            self.robot.gravity(s.q)
+            + self._hold_stiffness * (target - s.theta)
+            - self._hold_damping * s.theta_dot
+        )
 
     def _integrate(self, torque: np.ndarray) -> None:
         if self._diverged is not None:
@@ -338,7 +357,12 @@ class Simulator:
         if not np.all(np.isfinite(x)):
             return "the plant state is not finite"
         names = self.robot.description.joint_names
-        quantities = ("link position [rad]", "link speed [rad/s]", "motor speed [rad/s]", "elastic torque [Nm]")
+        quantities = (
+            "link position [rad]",
+            "link speed [rad/s]",
+            "motor speed [rad/s]",
+            "elastic torque [Nm]",
+        )
         value = matrix @ x
         index = int(np.argmax(deviation - half_width))
         quantity, joint = quantities[index // N_JOINTS], names[index % N_JOINTS]

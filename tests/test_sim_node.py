@@ -1,0 +1,209 @@
+"""The simulator node in-process: lockstep loop with a gravity-compensating test node, bad
+commands, duration, divergence, realtime hold, start-up checks."""
+
+import numpy as np
+import pytest
+import yaml
+from conftest import spin_until
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from fjrc_msgs_bridge.commands import command_msg
+from fjrc_msgs_bridge.joint_state import JointStateDecoder
+from fjrc_msgs_bridge.node_params import NodeStop
+from fjrc_msgs_bridge.stamps import nanoseconds_from_time
+from fjrc_sim.config import ParameterError, config_dir
+from fjrc_sim.node import COMMAND_TOPIC, NODE_NAME, SimulatorNode
+from fjrc_sim.plant import FlexibleJointPlant
+
+pytestmark = pytest.mark.ros
+PERIOD_NS = 1_000_000
+
+
+def node_args(directory, **parameters) -> list[str]:
+    """Default parameter files plus an override file (rcl applies files in order; -p would lose
+    against the node block of simulator.yaml)."""
+    overrides = directory / "overrides.yaml"
+    overrides.write_text(yaml.safe_dump({NODE_NAME: {"ros__parameters": parameters}}))
+    args = ["--ros-args"]
+    for path in (config_dir() / "robot.yaml", config_dir() / "simulator.yaml", overrides):
+        args += ["--params-file", str(path)]
+    return args
+
+
+class GravityCompensator(Node):
+    """Answers every link state with tau = G(q) (+ ``extra``): K (theta - q) = G(q) at rest stays at rest."""
+
+    def __init__(self, context, robot, extra=None) -> None:
+        super().__init__("test_gravity_compensator", context=context)
+        self.robot = robot
+        self.extra = np.zeros(6) if extra is None else extra
+        self.decoder = JointStateDecoder(robot.description.joint_names, require_effort=True)
+        self.link: list[JointState] = []
+        self.motor: list[JointState] = []
+        self.clock: list[Clock] = []
+        self.answer = True
+        self.publisher = self.create_publisher(Float64MultiArray, COMMAND_TOPIC, 10)
+        self.create_subscription(JointState, "/joint_states", self._on_link, 10)
+        self.create_subscription(JointState, "/motor_states", self.motor.append, 10)
+        self.create_subscription(Clock, "/clock", self.clock.append, 10)
+
+    def _on_link(self, msg: JointState) -> None:
+        self.link.append(msg)
+        if self.answer:
+            sample = self.decoder.decode(msg)
+            self.publisher.publish(command_msg(self.robot.gravity(sample.position) + self.extra))
+
+    def send(self, values) -> None:
+        msg = Float64MultiArray()
+        msg.data = [float(v) for v in values]
+        self.publisher.publish(msg)
+
+
+@pytest.fixture()
+def loop(ros_context, tmp_path):
+    """(executor, make_simulator(**parameters), make_compensator(robot, extra)); all destroyed after."""
+    executor = SingleThreadedExecutor(context=ros_context)
+    nodes = []
+
+    def make_simulator(**parameters) -> SimulatorNode:
+        node = SimulatorNode(context=ros_context, cli_args=node_args(tmp_path, **parameters))
+        nodes.append(node)
+        executor.add_node(node)
+        return node
+
+    def make_compensator(robot, extra=None) -> GravityCompensator:
+        node = GravityCompensator(ros_context, robot, extra)
+        nodes.append(node)
+        executor.add_node(node)
+        return node
+
+    yield executor, make_simulator, make_compensator
+    for node in nodes:
+        executor.remove_node(node)
+        node.destroy_node()
+    executor.shutdown()
+
+
+def test_lockstep_loop_publishes_consistent_states_and_the_arm_stays_put(loop):
+    executor, make_simulator, make_compensator = loop
+    sim = make_simulator()
+    controller = make_compensator(sim.sim.robot)
+    assert spin_until(
+        executor, lambda: min(len(controller.link), len(controller.motor), len(controller.clock)) >= 300
+    )
+
+    names = list(sim.sim.robot.description.joint_names)
+    q0 = sim.config.initial_q_rad
+    at_rest = FlexibleJointPlant.at_rest(sim.sim.robot, q0).state
+    gravity = sim.sim.robot.gravity(q0)
+    stamps = [nanoseconds_from_time(m.header.stamp) for m in controller.link[:300]]
+    # the initial state may arrive more than once (re-published until the first command)
+    advancing = [s for s in stamps if s > 0]
+    assert stamps[0] == 0 and advancing[0] == PERIOD_NS
+    assert np.all(np.diff(advancing) == PERIOD_NS)
+    for link, motor in zip(controller.link[:300], controller.motor[:300]):
+        assert list(link.name) == names and list(motor.name) == names
+        assert len(link.position) == len(link.velocity) == len(link.effort) == 6
+        assert len(motor.position) == len(motor.velocity) == len(motor.effort) == 6
+        assert link.header.stamp == motor.header.stamp
+        np.testing.assert_allclose(link.position, q0, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(link.velocity, 0.0, rtol=0, atol=1e-8)
+        # h = K (theta - q) = G(q); K times the round-off of theta - q is about 1e-9 Nm
+        np.testing.assert_allclose(link.effort, gravity, rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(motor.position, at_rest.theta, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(motor.effort, gravity, rtol=1e-9, atol=1e-6)  # the applied torque
+    # /clock goes out just before each state, with the same stamp
+    assert [nanoseconds_from_time(m.clock) for m in controller.clock[:300]] == stamps
+
+
+def test_lockstep_states_are_the_core_simulation_of_the_same_commands(loop):
+    """Deterministic: with a torque that moves the arm, each published state equals the state the
+    core reaches with the same commands (to the 17 digits a double carries in the message)."""
+    from fjrc_sim.simulator import Simulator
+
+    executor, make_simulator, make_compensator = loop
+    sim = make_simulator()
+    controller = make_compensator(sim.sim.robot, extra=np.array([300.0, -400.0, 200.0, 30.0, -30.0, 10.0]))
+    assert spin_until(executor, lambda: len(controller.link) >= 100)
+    core = Simulator.from_files()
+    decoder = JointStateDecoder(sim.sim.robot.description.joint_names)
+    moved = [m for m in controller.link if nanoseconds_from_time(m.header.stamp) > 0][:80]
+    for msg in moved:
+        core.advance(core.robot.gravity(core.state.q) + controller.extra)
+        assert nanoseconds_from_time(msg.header.stamp) == core.time_ns
+        np.testing.assert_array_equal(decoder.decode(msg).position, core.state.q)
+    assert np.max(np.abs(core.state.q - sim.config.initial_q_rad)) > 1e-5  # it did move
+
+
+def test_bad_commands_are_rejected_counted_and_the_loop_goes_on(loop):
+    executor, make_simulator, make_compensator = loop
+    sim = make_simulator()
+    controller = make_compensator(sim.sim.robot)
+    assert spin_until(executor, lambda: sim.sim.step_count >= 20)
+    controller.send([1.0] * 5)
+    controller.send([0.0, float("nan"), 0.0, 0.0, 0.0, 0.0])
+    controller.send([0.0, 0.0, float("inf"), 0.0, 0.0, 0.0])
+    assert spin_until(executor, lambda: sum(sim.rejected.values()) == 3 and sim.sim.step_count >= 100)
+    assert sim.rejected == {"command_size": 1, "non_finite": 2}
+    assert sim.counters()["rejected_messages"] == 3
+    np.testing.assert_allclose(sim.sim.state.q, sim.config.initial_q_rad, rtol=0, atol=1e-9)
+
+
+def test_initial_state_is_republished_until_the_first_command(loop):
+    executor, make_simulator, make_compensator = loop
+    sim = make_simulator(lockstep_republish_period_s=0.02)
+    listener = make_compensator(sim.sim.robot)
+    listener.answer = False
+    assert spin_until(executor, lambda: len(listener.link) >= 3)
+    assert {nanoseconds_from_time(m.header.stamp) for m in listener.link} == {0}
+    assert sim.sim.step_count == 0
+
+
+def test_node_stops_with_exit_code_0_at_duration(loop):
+    executor, make_simulator, make_compensator = loop
+    sim = make_simulator(duration_s=0.05)
+    make_compensator(sim.sim.robot)
+    with pytest.raises(NodeStop) as stop:
+        spin_until(executor, lambda: False, timeout_s=20.0)
+    assert stop.value.exit_code == 0 and "duration_s" in str(stop.value)
+    assert sim.sim.time_ns == 50 * PERIOD_NS
+
+
+def test_divergence_stops_publishing_and_exits_non_zero(loop):
+    executor, make_simulator, make_compensator = loop
+    sim = make_simulator()
+    wrist_push = np.zeros(6)
+    wrist_push[5] = 2.0 * sim.sim.robot.description.drives.torque_limit_nm[5]  # saturates at the limit
+    controller = make_compensator(sim.sim.robot, extra=wrist_push)
+    with pytest.raises(NodeStop) as stop:
+        spin_until(executor, lambda: False, timeout_s=20.0)
+    assert stop.value.exit_code == 1 and "joint_6" in str(stop.value)
+    last = controller.link[-1]
+    assert nanoseconds_from_time(last.header.stamp) == sim.sim.time_ns  # nothing past the last good state
+    assert np.all(np.isfinite(last.velocity))
+    assert sim.sim.saturations[5] > 0
+
+
+def test_realtime_without_commands_holds_the_arm(loop):
+    executor, make_simulator, make_compensator = loop
+    sim = make_simulator(mode="realtime")
+    listener = make_compensator(sim.sim.robot)
+    listener.answer = False
+    assert spin_until(executor, lambda: len(listener.link) >= 30)
+    stamps = [nanoseconds_from_time(m.header.stamp) for m in listener.link]
+    assert np.all(np.diff(stamps) == PERIOD_NS)
+    assert sim.sim.hold_periods >= 29 and sim.sim.command_timeouts == 0
+    np.testing.assert_allclose(listener.link[-1].position, sim.config.initial_q_rad, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "parameters, match",
+    [({"use_sim_time": True}, "use_sim_time"), ({"plant.stifness_scale": 1.0}, "plant.stifness_scale")],
+)
+def test_bad_start_up_parameters_stop_the_node_naming_them(ros_context, tmp_path, parameters, match):
+    with pytest.raises(ParameterError, match=match):
+        SimulatorNode(context=ros_context, cli_args=node_args(tmp_path, **parameters))
