@@ -26,7 +26,10 @@
       vertices:
         # Points over each joint's range (1 = its centre; joint_1 never matters: M and C
         # do not depend on it). Each q point is taken with every corner of the velocity box
-        # and every inertia scale point: count = prod(points) x 2^(moving joints) x scales.
+        # and every inertia scale point: count = prod(points) x 2^(moving joints) x scales,
+        # here 3*3*2*3*2 = 108 q points x 64 corners x 2 = 13,824 vertices (the SDP only ever
+        # holds the few dozen active ones). joint_2, joint_3, joint_5 move the payload and
+        # the arm most (3 points); joint_4, joint_6 turn the wrist and the off-axis payload (2).
         points_per_joint: [1, 3, 3, 2, 3, 2]
         inertia_scale_points: 2
       design:

@@ -18,19 +18,19 @@ N = 6
 
 
 def design(**overrides) -> lmi.DesignSettings:
-    values = dict(
-        method="paper",
-        h_weight=np.full(N, 100.0),
-        r_weight=np.ones(N),
-        gamma_lower=0.1,
-        gamma_upper=10.0,
-        gamma_rel_tol=1e-3,
-        gamma_backoff=0.02,
-        lmi_margin=1e-6,
-        q_margin=1e-3,
-        shape_ratio_min=0.5,
-        robust_bandwidth_rad_per_s=np.full(N, 10.0),
-    )
+    values = {
+        "method": "paper",
+        "h_weight": np.full(N, 100.0),
+        "r_weight": np.ones(N),
+        "gamma_lower": 0.1,
+        "gamma_upper": 10.0,
+        "gamma_rel_tol": 1e-3,
+        "gamma_backoff": 0.02,
+        "lmi_margin": 1e-6,
+        "q_margin": 1e-3,
+        "shape_ratio_min": 0.5,
+        "robust_bandwidth_rad_per_s": np.full(N, 10.0),
+    }
     values.update(overrides)
     return lmi.DesignSettings(**values)
 
@@ -118,12 +118,12 @@ def dynamics(robot_description: RobotDescription) -> lmi.RegionDynamics:
 
 
 def small_region(**overrides) -> lmi.OperatingRegion:
-    values = dict(
-        q_min_rad=np.array([-0.3, -0.2, -0.5, -0.1, -1.3, -0.3]),
-        q_max_rad=np.array([0.3, 0.3, -0.1, 0.1, -1.0, 0.3]),
-        qd_max_rad_per_s=np.array([0.4, 0.4, 0.0, 0.0, 0.0, 0.0]),
-        link_inertia_scale=(0.8, 1.2),
-    )
+    values = {
+        "q_min_rad": np.array([-0.3, -0.2, -0.5, -0.1, -1.3, -0.3]),
+        "q_max_rad": np.array([0.3, 0.3, -0.1, 0.1, -1.0, 0.3]),
+        "qd_max_rad_per_s": np.array([0.4, 0.4, 0.0, 0.0, 0.0, 0.0]),
+        "link_inertia_scale": (0.8, 1.2),
+    }
     values.update(overrides)
     return lmi.OperatingRegion(**values)
 
@@ -174,7 +174,9 @@ def test_a_posteriori_check_catches_a_wrong_p(dynamics):
     good = lmi.verify_region(dynamics, region, result.Q, 1.5, settings.H, settings.R, samples=500, seed=3)
     assert good.passed and good.states == 500 * 4
     # A P 1000 times too small (a gain 1000 times too weak): the H and Coriolis terms win.
-    wrong = lmi.verify_region(dynamics, region, 1e3 * result.Q, 1.5, settings.H, settings.R, samples=500, seed=3)
+    wrong = lmi.verify_region(
+        dynamics, region, 1e3 * result.Q, 1.5, settings.H, settings.R, samples=500, seed=3
+    )
     assert not wrong.passed and wrong.worst_max_eigenvalue > 0.0
     assert np.all(wrong.worst_q >= region.q_min_rad) and np.all(wrong.worst_q <= region.q_max_rad)
 
@@ -188,7 +190,9 @@ def test_a_posteriori_check_catches_a_p_certified_only_at_too_few_vertices(dynam
     )
     vertices = lmi.build_vertices(dynamics, region, lmi.VertexGrid((1, 1, 1, 1, 1, 1), 1))  # centre only
     settings = design(
-        method="shaped", h_weight=np.array([300.0, 300.0, 300.0, 30.0, 30.0, 30.0]), lmi_margin=1e-4,
+        method="shaped",
+        h_weight=np.array([300.0, 300.0, 300.0, 30.0, 30.0, 30.0]),
+        lmi_margin=1e-4,
         robust_bandwidth_rad_per_s=np.full(N, 30.0),
     )
     n_centre, _ = dynamics.at(region.centre_rad[None], np.array([1.0]))
@@ -219,9 +223,9 @@ def test_region_from_a_reference_report_adds_the_margins():
 @pytest.mark.parametrize(
     "values, match",
     [
-        (dict(q_min_rad=np.full(N, 1.0), q_max_rad=np.zeros(N)), "exceeds q_max_rad"),
-        (dict(qd_max_rad_per_s=-np.ones(N)), "qd_max_rad_per_s must be >= 0"),
-        (dict(link_inertia_scale=(1.3, 0.7)), "link_inertia_scale"),
+        ({"q_min_rad": np.full(N, 1.0), "q_max_rad": np.zeros(N)}, "exceeds q_max_rad"),
+        ({"qd_max_rad_per_s": -np.ones(N)}, "qd_max_rad_per_s must be >= 0"),
+        ({"link_inertia_scale": (1.3, 0.7)}, "link_inertia_scale"),
     ],
 )
 def test_bad_region_is_refused(values, match):
@@ -233,13 +237,13 @@ def test_bad_region_is_refused(values, match):
 
 
 def base_inputs(description: RobotDescription) -> dict:
-    return dict(
-        description=description,
-        region=small_region(),
-        grid=lmi.VertexGrid((1, 2, 2, 1, 2, 1), 2),
-        design=design(),
-        check=lmi.CheckSettings(samples=100, seed=0, refine_rounds=1, refine_points=4),
-    )
+    return {
+        "description": description,
+        "region": small_region(),
+        "grid": lmi.VertexGrid((1, 2, 2, 1, 2, 1), 2),
+        "design": design(),
+        "check": lmi.CheckSettings(samples=100, seed=0, refine_rounds=1, refine_points=4),
+    }
 
 
 def test_hash_changes_when_any_input_changes(robot_description, tmp_path):
@@ -255,36 +259,39 @@ def test_hash_changes_when_any_input_changes(robot_description, tmp_path):
     drives = robot_description.drives
     payload = robot_description.payload
     variants = {
-        "urdf contents": dict(description=dataclasses.replace(robot_description, urdf_path=urdf_copy)),
-        "payload mass": dict(description=robot_description.with_payload_mass(160.0)),
-        "payload com": dict(
-            description=dataclasses.replace(
-                robot_description, payload=dataclasses.replace(payload, com_from_flange_m=np.array([0.3, 0, 0]))
-            )
-        ),
-        "motor damping": dict(
-            description=dataclasses.replace(
+        "urdf contents": {"description": dataclasses.replace(robot_description, urdf_path=urdf_copy)},
+        "payload mass": {"description": robot_description.with_payload_mass(160.0)},
+        "payload com": {
+            "description": dataclasses.replace(
                 robot_description,
-                drives=dataclasses.replace(drives, motor_damping_nm_s_per_rad=drives.motor_damping_nm_s_per_rad * 1.01),
+                payload=dataclasses.replace(payload, com_from_flange_m=np.array([0.3, 0, 0])),
             )
-        ),
-        "rotor inertia": dict(
-            description=dataclasses.replace(
+        },
+        "motor damping": {
+            "description": dataclasses.replace(
+                robot_description,
+                drives=dataclasses.replace(
+                    drives, motor_damping_nm_s_per_rad=drives.motor_damping_nm_s_per_rad * 1.01
+                ),
+            )
+        },
+        "rotor inertia": {
+            "description": dataclasses.replace(
                 robot_description,
                 drives=dataclasses.replace(drives, rotor_inertia_kg_m2=drives.rotor_inertia_kg_m2 * 1.01),
             )
-        ),
-        "region q": dict(region=small_region(q_max_rad=np.array([0.3, 0.31, -0.1, 0.1, -1.0, 0.3]))),
-        "region speed": dict(region=small_region(qd_max_rad_per_s=np.array([0.4, 0.5, 0, 0, 0, 0]))),
-        "inertia range": dict(region=small_region(link_inertia_scale=(0.7, 1.2))),
-        "grid": dict(grid=lmi.VertexGrid((1, 3, 2, 1, 2, 1), 2)),
-        "method": dict(design=design(method="shaped")),
-        "H": dict(design=design(h_weight=np.full(N, 101.0))),
-        "R": dict(design=design(r_weight=np.full(N, 1.1))),
-        "bandwidth": dict(design=design(robust_bandwidth_rad_per_s=np.array([10.0] * 5 + [11.0]))),
-        "margin": dict(design=design(lmi_margin=2e-6)),
-        "backoff": dict(design=design(gamma_backoff=0.03)),
-        "check seed": dict(check=lmi.CheckSettings(samples=100, seed=1, refine_rounds=1, refine_points=4)),
+        },
+        "region q": {"region": small_region(q_max_rad=np.array([0.3, 0.31, -0.1, 0.1, -1.0, 0.3]))},
+        "region speed": {"region": small_region(qd_max_rad_per_s=np.array([0.4, 0.5, 0, 0, 0, 0]))},
+        "inertia range": {"region": small_region(link_inertia_scale=(0.7, 1.2))},
+        "grid": {"grid": lmi.VertexGrid((1, 3, 2, 1, 2, 1), 2)},
+        "method": {"design": design(method="shaped")},
+        "H": {"design": design(h_weight=np.full(N, 101.0))},
+        "R": {"design": design(r_weight=np.full(N, 1.1))},
+        "bandwidth": {"design": design(robust_bandwidth_rad_per_s=np.array([10.0] * 5 + [11.0]))},
+        "margin": {"design": design(lmi_margin=2e-6)},
+        "backoff": {"design": design(gamma_backoff=0.03)},
+        "check seed": {"check": lmi.CheckSettings(samples=100, seed=1, refine_rounds=1, refine_points=4)},
     }
     hashes = {}
     for name, change in variants.items():
@@ -296,8 +303,14 @@ def test_hash_changes_when_any_input_changes(robot_description, tmp_path):
 def toy_certificate(input_hash: str) -> lmi.Certificate:
     Q = np.diag(np.arange(1.0, 7.0)) * 1e-5
     return lmi.Certificate(
-        P=np.linalg.inv(Q), Q=Q, gamma=1.05, H=np.eye(N) * 100, R=np.eye(N), input_hash=input_hash,
-        vertex_count=12, metadata={"margins": {"lmi20_vertices": 1e-4}, "region": {"q_min_rad": [0.0] * 6}},
+        P=np.linalg.inv(Q),
+        Q=Q,
+        gamma=1.05,
+        H=np.eye(N) * 100,
+        R=np.eye(N),
+        input_hash=input_hash,
+        vertex_count=12,
+        metadata={"margins": {"lmi20_vertices": 1e-4}, "region": {"q_min_rad": [0.0] * 6}},
     )
 
 
@@ -324,3 +337,15 @@ def test_missing_or_damaged_certificate_is_refused_naming_fjrc_synthesize(tmp_pa
     damaged.write_bytes(b"PK\x03\x04 not really a zip")
     with pytest.raises(lmi.CertificateError, match="rerun fjrc-synthesize"):
         lmi.load_certificate(damaged, "x")
+
+
+def test_scaled_identity_is_the_p_with_robust_gain_omega_n():
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(N, N))
+    n_centre = a @ a.T + N * np.eye(N)
+    R = np.diag([1.0, 2.0, 0.5, 1.0, 3.0, 1.5])
+    omega = np.array([30.0, 30.0, 20.0, 10.0, 10.0, 5.0])
+    L = lmi.scaling(n_centre, R, omega)
+    P_ref = np.linalg.inv(L @ L.T)
+    np.testing.assert_allclose(P_ref, P_ref.T, rtol=1e-10)
+    np.testing.assert_allclose(lmi.robust_gain(P_ref, n_centre, R), np.diag(omega) @ n_centre, rtol=1e-9)

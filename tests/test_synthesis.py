@@ -110,14 +110,16 @@ def test_infeasible_design_exits_1_naming_the_gamma_tried(tmp_path, capsys):
 @pytest.mark.parametrize(
     "change, named",
     [
-        (dict(h_wieght=[1.0] * 6), "lmi.design.h_wieght"),
-        (dict(method="optimal"), "lmi.design.method"),
-        (dict(r_weight=[1.0] * 5), "lmi.design.r_weight"),
-        (dict(shape_ratio_min=1.5), "shape_ratio_min"),
+        ({"h_wieght": [1.0] * 6}, "lmi.design.h_wieght"),
+        ({"method": "optimal"}, "lmi.design.method"),
+        ({"r_weight": [1.0] * 5}, "lmi.design.r_weight"),
+        ({"shape_ratio_min": 1.5}, "shape_ratio_min"),
     ],
 )
 def test_bad_configuration_exits_2_naming_the_key(tmp_path, capsys, change, named):
-    assert synthesis.main(cli_args(small_lmi_yaml(tmp_path, **change)) + ["--out", str(tmp_path / "c.npz")]) == 2
+    assert (
+        synthesis.main(cli_args(small_lmi_yaml(tmp_path, **change)) + ["--out", str(tmp_path / "c.npz")]) == 2
+    )
     assert named in capsys.readouterr().err
 
 

@@ -16,7 +16,16 @@ box, and the link-inertia scale at the ends of its range. C(q, q') is linear in 
 fixed q and inertia scale F is affine in q' and the velocity corners cover the velocity
 box exactly; over q (trigonometric) and over the inertia scale (F is quadratic in it:
 (18) is bilinear in (N, Cn)) a vertex grid is no proof, hence the a-posteriori check
-(:func:`verify_region`) on random states.
+(:func:`verify_region`) on random states. Count = prod(points_per_joint[1:]) x 2^(joints with a
+velocity bound) x inertia_scale_points; the default (config/lmi.yaml) is 3*3*2*3*2 q points x
+64 corners x 2 scales = 13,824 vertices.
+
+Solving: all of them at once would take minutes (one CLARABEL solve costs ~12-20 ms per vertex
+here), but only a few dozen are active at a solution. :class:`ActiveSetSolver` solves over an
+active subset, checks every vertex with numpy and adds the violated ones until none is
+(constraint generation: exact with respect to the whole vertex set, both ways). If the
+a-posteriori check still finds a violating state, its (q, theta) with all velocity corners
+becomes vertices and (20) is solved again (``lmi.check.refine_rounds``), checked on new samples.
 
 Scaling: the solver variable is Q~ with Q = L Q~ L^T, L = N_c^-1 R^-1 Omega^-1/2,
 N_c = N at the centre of the region, Omega = diag(omega_j) (R diagonal). Q~ = I is
@@ -47,7 +56,7 @@ import json
 import time
 import warnings
 import zipfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -113,7 +122,9 @@ class OperatingRegion:
             raise ParameterError("operating region: qd_max_rad_per_s must be >= 0")
         low, high = (float(v) for v in self.link_inertia_scale)
         if not 0.0 < low <= high:
-            raise ParameterError(f"operating region: link_inertia_scale must be 0 < low <= high, got {low}, {high}")
+            raise ParameterError(
+                f"operating region: link_inertia_scale must be 0 < low <= high, got {low}, {high}"
+            )
         object.__setattr__(self, "link_inertia_scale", (low, high))
 
     @property
@@ -140,7 +151,7 @@ class OperatingRegion:
         speed_margin_factor: float,
         speed_margin_rad_per_s: float,
         link_inertia_scale: tuple[float, float],
-    ) -> "OperatingRegion":
+    ) -> OperatingRegion:
         """Region around what a planned reference visits: each joint range widened by the position
         margin on both sides, peak speeds times the factor plus the absolute speed margin (so a joint
         the reference keeps still is still covered for small disturbances)."""
@@ -210,8 +221,14 @@ class DesignSettings:
             )
         if not 0.0 < self.gamma_rel_tol < 1.0 or self.gamma_backoff < 0.0:
             raise ParameterError("design: gamma_rel_tol must be in (0, 1) and gamma_backoff >= 0")
-        if not (self.lmi_margin > 0.0 and 0.0 < self.q_margin < 1.0 and np.all(self.robust_bandwidth_rad_per_s > 0.0)):
-            raise ParameterError("design: need lmi_margin > 0, 0 < q_margin < 1, robust_bandwidth_rad_per_s > 0")
+        if not (
+            self.lmi_margin > 0.0
+            and 0.0 < self.q_margin < 1.0
+            and np.all(self.robust_bandwidth_rad_per_s > 0.0)
+        ):
+            raise ParameterError(
+                "design: need lmi_margin > 0, 0 < q_margin < 1, robust_bandwidth_rad_per_s > 0"
+            )
         if not 0.0 < self.shape_ratio_min <= 1.0:
             raise ParameterError(f"design: shape_ratio_min must be in (0, 1], got {self.shape_ratio_min}")
 
@@ -277,7 +294,9 @@ def read_design(read: ParameterReader, prefix: str = "lmi.design") -> DesignSett
         lmi_margin=read.number(f"{prefix}.lmi_margin", positive=True),
         q_margin=read.number(f"{prefix}.q_margin", positive=True),
         shape_ratio_min=read.number(f"{prefix}.shape_ratio_min", positive=True),
-        robust_bandwidth_rad_per_s=read.vector(f"{prefix}.robust_bandwidth_rad_per_s", N_JOINTS, positive=True),
+        robust_bandwidth_rad_per_s=read.vector(
+            f"{prefix}.robust_bandwidth_rad_per_s", N_JOINTS, positive=True
+        ),
     )
 
 
@@ -383,16 +402,26 @@ def build_vertices(dynamics: RegionDynamics, region: OperatingRegion, grid: Vert
 # ----------------------------------------------------------------------------- the inequalities
 
 
-def inequality_18(Q: np.ndarray, N: np.ndarray, Cn: np.ndarray, gamma: float, H: np.ndarray, R: np.ndarray) -> np.ndarray:
+def inequality_18(
+    Q: np.ndarray, N: np.ndarray, Cn: np.ndarray, gamma: float, H: np.ndarray, R: np.ndarray
+) -> np.ndarray:
     """Left-hand side of (18), (B, 6, 6), symmetric by construction; N, Cn (B, 6, 6)."""
     nq = N @ Q
     cross = -Cn @ Q @ N
     hq = nq @ H.T
     rtr_inv = np.linalg.inv(R.T @ R)
-    return cross + np.swapaxes(cross, -1, -2) + gamma**-2 * np.eye(N.shape[-1]) - rtr_inv + hq @ np.swapaxes(hq, -1, -2)
+    return (
+        cross
+        + np.swapaxes(cross, -1, -2)
+        + gamma**-2 * np.eye(N.shape[-1])
+        - rtr_inv
+        + hq @ np.swapaxes(hq, -1, -2)
+    )
 
 
-def lmi_20_blocks(Q: np.ndarray, N: np.ndarray, Cn: np.ndarray, gamma: float, H: np.ndarray, R: np.ndarray) -> np.ndarray:
+def lmi_20_blocks(
+    Q: np.ndarray, N: np.ndarray, Cn: np.ndarray, gamma: float, H: np.ndarray, R: np.ndarray
+) -> np.ndarray:
     """The (B, 12, 12) matrices of (20) at Q (before the margin)."""
     count, n = N.shape[0], N.shape[-1]
     cross = -Cn @ Q @ N
@@ -471,7 +500,9 @@ class LmiProblem:
         v[:, n:] = design.H @ L
         y = np.einsum("vak,skl,vbl->vsab", u, basis, v)
         coefficients = y + np.swapaxes(y, -1, -2)  # (V, S, 12, 12)
-        self._coefficients = np.ascontiguousarray(np.moveaxis(coefficients, 1, -1)).reshape(count * 4 * n * n, -1)
+        self._coefficients = np.ascontiguousarray(np.moveaxis(coefficients, 1, -1)).reshape(
+            count * 4 * n * n, -1
+        )
         constant = np.zeros((2 * n, 2 * n))
         constant[:n, :n] = -np.linalg.inv(design.R.T @ design.R)
         constant[n:, n:] = -np.eye(n)
@@ -481,9 +512,11 @@ class LmiProblem:
 
         self.x = cp.Variable(basis.shape[0])
         self.gamma_inv_sq = cp.Parameter(nonneg=True)
-        lmi = self._coefficients @ self.x + np.tile(constant, (count, 1, 1)).reshape(-1) + self.gamma_inv_sq * np.tile(
-            gamma_part, (count, 1, 1)
-        ).reshape(-1)
+        lmi = (
+            self._coefficients @ self.x
+            + np.tile(constant, (count, 1, 1)).reshape(-1)
+            + self.gamma_inv_sq * np.tile(gamma_part, (count, 1, 1)).reshape(-1)
+        )
         if design.method == "paper":  # feasibility with the fixed margin, as written
             self.margin: cp.Variable | None = None
             lmi = lmi + design.lmi_margin * identity
@@ -509,7 +542,9 @@ class LmiProblem:
             with warnings.catch_warnings():  # "solution may be inaccurate": numpy decides below
                 warnings.simplefilter("ignore", UserWarning)
                 self.problem.solve(
-                    solver=cp.CLARABEL, canon_backend=cp.SCIPY_CANON_BACKEND, chordal_decomposition_enable=False
+                    solver=cp.CLARABEL,
+                    canon_backend=cp.SCIPY_CANON_BACKEND,
+                    chordal_decomposition_enable=False,
                 )
             status = str(self.problem.status)
         except cp.SolverError as error:
@@ -520,7 +555,9 @@ class LmiProblem:
         q_scaled = np.einsum("k,kab->ab", self.x.value, self._basis)
         return self.check(gamma, q_scaled, status, seconds)
 
-    def check(self, gamma: float, q_scaled: np.ndarray, status: str = "given", seconds: float = 0.0) -> SolveResult:
+    def check(
+        self, gamma: float, q_scaled: np.ndarray, status: str = "given", seconds: float = 0.0
+    ) -> SolveResult:
         """Re-check (20) and Q~ > 0 with numpy; the solver's status is not trusted."""
         Q = self.L @ q_scaled @ self.L.T
         Q = 0.5 * (Q + Q.T)
@@ -563,7 +600,9 @@ class ActiveSetSolver:
         self.progress = progress
         self.sdp_solves = 0
         # Start from the vertices that the target Q~ = I violates most.
-        start = self._vertex_max_eigenvalues(0.5 * (design.gamma_lower + design.gamma_upper), np.eye(N_JOINTS))
+        start = self._vertex_max_eigenvalues(
+            0.5 * (design.gamma_lower + design.gamma_upper), np.eye(N_JOINTS)
+        )
         self.active = np.sort(np.argsort(-start)[: min(initial_count, vertices.count)])
         self._problem: LmiProblem | None = None
 
@@ -572,7 +611,10 @@ class ActiveSetSolver:
         v = self.vertices
         first = v.count
         self.vertices = VertexSet(
-            *(np.concatenate([getattr(v, name), getattr(extra, name)]) for name in ("N", "Cn", "q", "qd", "theta"))
+            *(
+                np.concatenate([getattr(v, name), getattr(extra, name)])
+                for name in ("N", "Cn", "q", "qd", "theta")
+            )
         )
         self.active = np.concatenate([self.active, np.arange(first, self.vertices.count)])
         self._problem = None
@@ -583,7 +625,9 @@ class ActiveSetSolver:
 
     def _vertex_max_eigenvalues(self, gamma: float, q_scaled: np.ndarray) -> np.ndarray:
         Q = self.L @ q_scaled @ self.L.T
-        blocks = lmi_20_blocks(0.5 * (Q + Q.T), self.vertices.N, self.vertices.Cn, gamma, self.design.H, self.design.R)
+        blocks = lmi_20_blocks(
+            0.5 * (Q + Q.T), self.vertices.N, self.vertices.Cn, gamma, self.design.H, self.design.R
+        )
         return max_eigenvalue(blocks)
 
     def solve(self, gamma: float) -> SolveResult:
@@ -604,15 +648,21 @@ class ActiveSetSolver:
             violated = np.setdiff1d(violated[np.argsort(-worst[violated])], self.active, assume_unique=False)
             if margin >= 0.5 * self.design.lmi_margin:
                 return replace(
-                    result, seconds=seconds, lmi_margin=margin,
+                    result,
+                    seconds=seconds,
+                    lmi_margin=margin,
                     status=f"{result.status} ({round_} rounds, {self.active.size} of {self.vertices.count} active)",
                 )
             if violated.size == 0:  # the solver's own answer fails its own constraints
-                return replace(result, seconds=seconds, feasible=False, status=f"{result.status} (inaccurate)")
+                return replace(
+                    result, seconds=seconds, feasible=False, status=f"{result.status} (inaccurate)"
+                )
             order = np.argsort(-worst[violated])
             self.active = np.union1d(self.active, violated[order[: self.added_per_round]])
             self._problem = None
-        return replace(result, seconds=seconds, feasible=False, status=f"no convergence in {self.max_rounds} rounds")
+        return replace(
+            result, seconds=seconds, feasible=False, status=f"no convergence in {self.max_rounds} rounds"
+        )
 
 
 def describe(result: SolveResult) -> str:
@@ -729,7 +779,9 @@ def verify_region(
     )
 
 
-def vertices_at(dynamics: RegionDynamics, region: OperatingRegion, q: np.ndarray, theta: np.ndarray) -> VertexSet:
+def vertices_at(
+    dynamics: RegionDynamics, region: OperatingRegion, q: np.ndarray, theta: np.ndarray
+) -> VertexSet:
     """Vertices at given (q, theta) points (B, 6), (B,), each with every velocity corner."""
     corners = velocity_corners(region.qd_max_rad_per_s)
     n, basis = dynamics.at(q, theta)
@@ -854,7 +906,9 @@ def read_certificate(path: str | Path) -> Certificate:
     except FileNotFoundError:
         raise CertificateError(f"no LMI certificate at {path}: run fjrc-synthesize to create it") from None
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
-        raise CertificateError(f"LMI certificate {path} is unreadable ({error}): rerun fjrc-synthesize") from error
+        raise CertificateError(
+            f"LMI certificate {path} is unreadable ({error}): rerun fjrc-synthesize"
+        ) from error
 
 
 def load_certificate(path: str | Path, expected_hash: str) -> Certificate:
@@ -868,7 +922,9 @@ def load_certificate(path: str | Path, expected_hash: str) -> Certificate:
         )
     P = certificate.P
     if P.shape != (N_JOINTS, N_JOINTS) or not np.allclose(P, P.T) or np.linalg.eigvalsh(P)[0] <= 0.0:
-        raise CertificateError(f"LMI certificate {path}: P is not a symmetric positive definite 6x6: rerun fjrc-synthesize")
+        raise CertificateError(
+            f"LMI certificate {path}: P is not a symmetric positive definite 6x6: rerun fjrc-synthesize"
+        )
     return certificate
 
 
@@ -877,7 +933,9 @@ def holds_18(certificate: Certificate, N: np.ndarray, Cn: np.ndarray) -> np.ndar
 
     For run metrics: the share of control ticks whose visited (q, q') the certificate covers.
     """
-    values = max_eigenvalue(inequality_18(certificate.Q, N, Cn, certificate.gamma, certificate.H, certificate.R))
+    values = max_eigenvalue(
+        inequality_18(certificate.Q, N, Cn, certificate.gamma, certificate.H, certificate.R)
+    )
     return values <= 0.0
 
 
@@ -957,13 +1015,17 @@ def synthesize(inputs: SynthesisInputs, progress: Progress = print) -> Certifica
         final = problem.solve(gamma)
         progress(f"  certificate: {describe(final)}")
         if not final.feasible or final.Q is None:
-            raise CertificateCheckFailed(f"{failure}, and (20) with those states as vertices is infeasible at gamma "
-                                         f"{gamma:.6g}: raise lmi.design.gamma_backoff or lower the velocity bounds")
+            raise CertificateCheckFailed(
+                f"{failure}, and (20) with those states as vertices is infeasible at gamma "
+                f"{gamma:.6g}: raise lmi.design.gamma_backoff or lower the velocity bounds"
+            )
     Q = final.Q
     vertices = problem.vertices
     P = np.linalg.inv(Q)
     P = 0.5 * (P + P.T)
-    vertex_18 = float(-np.max(max_eigenvalue(inequality_18(Q, vertices.N, vertices.Cn, gamma, design.H, design.R))))
+    vertex_18 = float(
+        -np.max(max_eigenvalue(inequality_18(Q, vertices.N, vertices.Cn, gamma, design.H, design.R)))
+    )
     gains = robust_gain(P, vertices.N, design.R)
     diagonal = np.diagonal(gains, axis1=-2, axis2=-1)
     gain_centre = robust_gain(P, n_centre[0], design.R)
@@ -988,13 +1050,25 @@ def synthesize(inputs: SynthesisInputs, progress: Progress = print) -> Certifica
         },
         "check_states": check.states,
         "solves": [
-            {"gamma": r.gamma, "status": r.status, "feasible": r.feasible, "seconds": r.seconds, "margin": r.lmi_margin}
+            {
+                "gamma": r.gamma,
+                "status": r.status,
+                "feasible": r.feasible,
+                "seconds": r.seconds,
+                "margin": r.lmi_margin,
+            }
             for r in bisection.solves + [final]
         ],
         "seconds_total": time.perf_counter() - started,
     }
     return Certificate(
-        P=P, Q=Q, gamma=gamma, H=design.H, R=design.R, input_hash=inputs.hash, vertex_count=vertices.count,
+        P=P,
+        Q=Q,
+        gamma=gamma,
+        H=design.H,
+        R=design.R,
+        input_hash=inputs.hash,
+        vertex_count=vertices.count,
         metadata=metadata,
     )
 

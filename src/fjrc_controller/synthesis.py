@@ -69,7 +69,7 @@ class SynthesisConfig:
     check: CheckSettings
 
     @classmethod
-    def from_parameters(cls, read: ParameterReader) -> "SynthesisConfig":
+    def from_parameters(cls, read: ParameterReader) -> SynthesisConfig:
         path = Path(read.string("lmi.certificate_path"))
         factor = read.number("lmi.region.speed_margin_factor", positive=True)
         if factor < 1.0:
@@ -156,7 +156,14 @@ def check_stored(inputs: SynthesisInputs, certificate: Certificate, progress: Pr
     vertex_result = problem.check(certificate.gamma, L_inv @ certificate.Q @ L_inv.T)
     progress(f"vertices ({vertices.count}): {describe(vertex_result)}")
     region_result = verify_region(
-        dynamics, region, certificate.Q, certificate.gamma, design.H, design.R, inputs.check.samples, inputs.check.seed
+        dynamics,
+        region,
+        certificate.Q,
+        certificate.gamma,
+        design.H,
+        design.R,
+        inputs.check.samples,
+        inputs.check.seed,
     )
     progress(
         f"a-posteriori (18) on {region_result.states} states: worst lambda_max "
@@ -171,15 +178,21 @@ def summary(certificate: Certificate) -> str:
     margins = meta["margins"]
     return "\n".join(
         [
-            f"gamma = {certificate.gamma:.6g} (smallest feasible {meta['gamma_smallest_feasible']:.6g}), "
-            f"method {meta['method']}, {certificate.vertex_count} vertices",
-            f"margins: (20) at vertices {margins['lmi20_vertices']:.3e}, (18) at vertices "
-            f"{margins['ineq18_vertices']:.3e}, (18) worst of {meta['check_states']} random states "
-            f"{margins['ineq18_region_worst']:.3e}, lambda_min(Q~) {margins['q_scaled_min_eig']:.3e}",
-            "robust gain diag (R^T R)^-1 N^-1 P, Nm s/rad: centre "
-            f"{np.round(gains['centre_diagonal'], 1).tolist()}, over the vertices "
-            f"{np.round(gains['vertices_diagonal_min'], 1).tolist()} .. "
-            f"{np.round(gains['vertices_diagonal_max'], 1).tolist()}",
+            (
+                f"gamma = {certificate.gamma:.6g} (smallest feasible {meta['gamma_smallest_feasible']:.6g}), "
+                f"method {meta['method']}, {certificate.vertex_count} vertices"
+            ),
+            (
+                f"margins: (20) at vertices {margins['lmi20_vertices']:.3e}, (18) at vertices "
+                f"{margins['ineq18_vertices']:.3e}, (18) worst of {meta['check_states']} random states "
+                f"{margins['ineq18_region_worst']:.3e}, lambda_min(Q~) {margins['q_scaled_min_eig']:.3e}"
+            ),
+            (
+                "robust gain diag (R^T R)^-1 N^-1 P, Nm s/rad: centre "
+                f"{np.round(gains['centre_diagonal'], 1).tolist()}, over the vertices "
+                f"{np.round(gains['vertices_diagonal_min'], 1).tolist()} .. "
+                f"{np.round(gains['vertices_diagonal_max'], 1).tolist()}"
+            ),
             f"total {meta['seconds_total']:.1f} s",
         ]
     )
@@ -188,8 +201,10 @@ def summary(certificate: Certificate) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="fjrc-synthesize", description=__doc__.split("\n\n")[0])
     parser.add_argument(
-        "--params-file", action="append", type=Path, help="ROS 2 parameter file (repeatable); default "
-        "config/robot.yaml and config/lmi.yaml",
+        "--params-file",
+        action="append",
+        type=Path,
+        help="ROS 2 parameter file (repeatable); default config/robot.yaml and config/lmi.yaml",
     )
     parser.add_argument("--out", type=Path, help="certificate to write (default: lmi.certificate_path)")
     parser.add_argument("--check", action="store_true", help="only verify the existing certificate")
