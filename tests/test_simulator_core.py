@@ -7,6 +7,7 @@ import pytest
 
 from fjrc_sim.config import ParameterError, config_dir
 from fjrc_sim.modes import rk4_added_damping_ratio
+from fjrc_sim.plant import FlexibleJointPlant
 from fjrc_sim.simulator import SimulationDiverged, Simulator
 
 PERIOD_NS = 1_000_000
@@ -113,9 +114,8 @@ def test_realtime_holds_until_the_first_command_and_the_arm_stays_still():
     for i in range(300):
         simulator.advance_realtime(now + i * 1e-3)
     assert simulator.hold_periods == 300 and simulator.command_timeouts == 0
-    np.testing.assert_array_equal(
-        simulator.hold_theta, simulator.plant.at_rest(simulator.robot, q0).state.theta
-    )
+    rest = FlexibleJointPlant.at_rest(simulator.robot, q0).state
+    np.testing.assert_array_equal(simulator.hold_theta, rest.theta)
     np.testing.assert_allclose(simulator.state.q, q0, rtol=0, atol=1e-9)
 
 

@@ -10,7 +10,8 @@ theta, theta', applied torque), all stamped in simulated time, and its counters 
   ``lockstep_republish_period_s`` (wall) until the first command, so late subscribers get it;
   then each accepted command advances one control period and the new state is published.
 - ``mode: realtime``: a wall timer at the control rate advances with the last command held;
-  with none yet, or none for ``command_timeout_s``, the motors hold (simulator.py).
+  with none yet, or none for ``command_timeout_s``, the motors hold (simulator.py). Each tick
+  advances sim time by exactly one period: a late tick delays sim time, it never skips.
 
 A command of the wrong length or with a non-finite value is rejected (counted per check,
 warned about at most once a second) and the last good one stays. A diverged state is never

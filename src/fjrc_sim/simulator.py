@@ -107,11 +107,10 @@ class SimulatorConfig:
         period = read.number("control_period_s", positive=True)
         if abs(period * 1e9 - round(period * 1e9)) > 1e-6:
             raise ParameterError(f"'control_period_s' must be a whole number of nanoseconds, got {period}")
-        substeps = read.integer("substeps", minimum=0)
-        config = cls(
+        return cls(
             mode=read.string("mode", choices=MODES),
             control_period_s=period,
-            substeps=substeps,
+            substeps=read.integer("substeps", minimum=0),
             auto_substeps_max_damping_ratio=read.number("auto_substeps_max_damping_ratio", positive=True),
             initial_q_rad=read.vector("initial_q_rad", N_JOINTS),
             plant=PlantScaling(
@@ -136,7 +135,6 @@ class SimulatorConfig:
             lockstep_republish_period_s=read.number("lockstep_republish_period_s", positive=True),
             diagnostics_period_s=read.number("diagnostics_period_s", positive=True),
         )
-        return config
 
 
 def read_configuration(params: Mapping[str, Any]) -> tuple[SimulatorConfig, RobotDescription]:
