@@ -130,3 +130,31 @@ def test_committed_certificate_matches_the_configuration():
     certificate = lmi.load_certificate(config.certificate_path, inputs.hash)
     assert certificate.metadata["margins"]["ineq18_region_worst"] >= 0.0
     assert certificate.metadata["check_states"] >= 10_000
+
+
+def test_trajectory_source_covers_the_planned_reference_with_the_margins(tmp_path, robot_description):
+    from fjrc_controller.trajectory import plan_from_files
+    from fjrc_sim.robot import FlexibleJointRobot
+
+    document = yaml.safe_load((config_dir() / "lmi.yaml").read_text())
+    region_settings = document["/**"]["ros__parameters"]["lmi"]["region"]
+    region_settings["source"] = "trajectory"
+    path = tmp_path / "lmi.yaml"
+    path.write_text(yaml.safe_dump(document))
+    inputs, config = synthesis.resolve_inputs(params_of(path))
+    planned = plan_from_files(FlexibleJointRobot.build(robot_description))
+    region = inputs.region
+    assert region.source == "trajectory"
+    np.testing.assert_allclose(region.q_min_rad, planned.joint_min_rad - config.position_margin_rad)
+    np.testing.assert_allclose(region.q_max_rad, planned.joint_max_rad + config.position_margin_rad)
+    np.testing.assert_allclose(
+        region.qd_max_rad_per_s,
+        planned.peak_joint_speed_rad_per_s * config.speed_margin_factor + config.speed_margin_rad_per_s,
+    )
+    # The configured box (the default source) was made from the same reference with the same margins:
+    # if the reference changes, lmi.region.* must follow (or the source become trajectory).
+    configured = config.configured_region
+    stale = "lmi.region box no longer covers the planned reference: update config/lmi.yaml"
+    assert np.all(configured.q_min_rad <= region.q_min_rad + 0.01), stale
+    assert np.all(configured.q_max_rad >= region.q_max_rad - 0.01), stale
+    assert np.all(configured.qd_max_rad_per_s >= region.qd_max_rad_per_s - 0.01), stale
