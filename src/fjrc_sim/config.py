@@ -8,6 +8,7 @@ bad value is rejected the same way, with the offending key named, wherever it co
 
 from __future__ import annotations
 
+import array
 import os
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -77,7 +78,9 @@ class ParameterReader:
     def _get(self, name: str, default: Any) -> Any:
         self._used.add(name)
         if name in self._params:
-            return self._params[name]
+            value = self._params[name]
+            # rclpy hands array parameters set at run time over as array.array
+            return value.tolist() if isinstance(value, array.array) else value
         if default is not None:
             return default
         raise ParameterError(f"{self._source}: missing parameter '{name}'")
