@@ -245,9 +245,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = args.out or Path("runs") / f"{scenario.name}_{law}"
         plan = plan_run(args.scenario, law, out, args.duration)
         if law == "ct_hinf":
-            from fjrc_controller.lmi import ensure_certificate
+            from fjrc_controller.synthesis import default_parameter_files, ensure_certificate
+            from fjrc_sim.config import load_parameter_files
 
-            ensure_certificate()
+            ensure_certificate(load_parameter_files(default_parameter_files(), "fjrc_synthesize"))
     except (ParameterError, FileExistsError) as error:
         print(f"fjrc-run: {error}", file=sys.stderr)
         return 2
