@@ -257,14 +257,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     codes = run_in_process(plan) if args.in_process else run_processes(plan, args.timeout)
     wall_s = time.monotonic() - started
     failed = {name: code for name, code in codes.items() if code != 0}
-    print(f"fjrc-run: nodes finished in {wall_s:.1f} s wall ({plan.duration_s / wall_s:.2f}x real time): {codes}")
+    print(f"fjrc-run: nodes finished after {wall_s:.1f} s of wall time: {codes}")
     status = {"exit_codes": codes, "wall_time_s": wall_s, "diverged": codes.get("fjrc_sim", 0) != 0}
     (plan.out_dir / "run_status.json").write_text(json.dumps(status, indent=2))
     if not args.no_report:
         from fjrc_controller.experiment.metrics import write_run_results
 
         metrics = write_run_results(plan.bag_dir, plan.out_dir, scenario=plan.scenario.name, law=plan.law, status=status)
-        print(json.dumps({k: metrics[k] for k in ("cartesian_error_rms_m", "cartesian_error_max_m")}, indent=None))
+        print(
+            f"fjrc-run: {metrics['duration_s']:.2f} s simulated ({metrics['duration_s'] / wall_s:.2f}x real time); "
+            f"tool error RMS {metrics['cartesian_error_rms_m'] * 1e3:.4f} mm, max {metrics['cartesian_error_max_m'] * 1e3:.4f} mm; "
+            f"metrics in {plan.out_dir / 'metrics.json'}"
+        )
     if failed:
         print(f"fjrc-run: failed: {failed}", file=sys.stderr)
         return 1
