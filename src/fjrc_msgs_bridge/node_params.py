@@ -17,7 +17,8 @@ from typing import Any
 
 import rclpy
 import yaml
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.context import Context
 from rclpy.node import Node
 
 from fjrc_sim.config import ParameterError, config_dir
@@ -29,6 +30,12 @@ class NodeStop(Exception):
     def __init__(self, exit_code: int, reason: str) -> None:
         super().__init__(reason)
         self.exit_code = exit_code
+
+
+def make_executor(context: Context | None = None) -> Executor:
+    """The executor every fjrc process spins its nodes with (never MultiThreadedExecutor:
+    it collapses to a few Hz here, see the stack facts)."""
+    return SingleThreadedExecutor(context=context)
 
 
 def default_parameter_files(node_files: Sequence[str]) -> list[Path]:
@@ -94,7 +101,7 @@ def run_node(make_node: Callable[[], Node], node_files: Sequence[str], argv: Seq
     exit_code = 0
     try:
         node = make_node()
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         executor.spin()
     except ParameterError as error:

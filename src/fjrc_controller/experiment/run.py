@@ -194,18 +194,16 @@ def run_processes(plan: RunPlan, wall_timeout_s: float) -> dict[str, int]:
 
 
 def run_in_process(plan: RunPlan) -> dict[str, int]:
-    """The same four nodes in this process, one SingleThreadedExecutor."""
+    """The same four nodes in this process, one executor."""
     import importlib
 
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-
-    from fjrc_msgs_bridge.node_params import NodeStop
+    from fjrc_msgs_bridge.node_params import NodeStop, make_executor
 
     context = Context()
     rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
+    executor = make_executor(context)
     nodes = []
     codes = {spec.name: 0 for spec in NODES}
     try:

@@ -1,0 +1,333 @@
+"""The four control laws, one interface: ``reset()`` and ``update(...) -> (tau, internals)``.
+
+All laws use the nominal ("hat") model only: the ``FlexibleJointRobot`` built without scale
+factors, with its J^, D^, K^. Notation of the paper and ``shared/notes/control-law.md``:
+
+    e = q_d - q,  a_r = q_d'' + L1 e' + L2 e,  v_r = q_d' + L1 e + L2 Int(e),  s = q' - v_r   (10)
+    N^ = M^(q) + J^,  Cn^ = C^(q, q') + D^,  h = K^ (theta - q),  e_r = h_d - h
+
+- ``ct_hinf``, the paper's law (8), (9), (16), (21) with the notes' fixes:
+      tau_ct = N^ a_r + Cn^ v_r + G^ + K^-1 J^ (h_d'' + Kd e_r') + K^-1 D^ (h_d' + Kp e_r)
+      tau_ro = -(R^T R)^-1 N^(q)^-T P s
+  P and R come from the LMI certificate (``fjrc-synthesize``).
+- ``ct_rigid``: computed torque on the rigid model (6), springs ignored:
+      tau = N^ a_r + Cn^ v_r + G^ - Ks s
+- ``singular_perturbation``: Spong's composite control, the rigid law plus a fast damping
+  on the spring deflection rate (zero at rest; O(K^-1 h') on the slow manifold):
+      tau = N^ a_r + Cn^ v_r + G^ - Ks s + Kf (q' - theta')
+- ``pd_gravity``: motor-side PD with gravity compensation, the industrial default. The motor
+  reference winds the springs by the static gravity torque; its rate K^-1 dG/dt is left out
+  (below 1e-3 of q_d' here):
+      theta_d = q_d + K^-1 G^(q_d),  tau = G^(q_d) + Kp (theta_d - theta) + Kd (q_d' - theta')
+
+The link-error integral Int(e) is clamped component-wise to +-``integral_limit_rad_s``
+(anti-windup: at the clamp it stops integrating in that direction and unwinds at once
+when e changes sign) and is zeroed by ``reset()``, which the supervisor calls when a
+reference (re)starts.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import pinocchio as pin
+
+from fjrc_controller.desired_torque import DesiredTorqueModel
+from fjrc_controller.gains import (
+    LAW_NAMES,
+    ControllerGains,
+    CtHinfGains,
+    LinkErrorGains,
+    PdGravityGains,
+    RigidGains,
+    SingularPerturbationGains,
+)
+from fjrc_controller.reference import ReferenceSample
+from fjrc_sim.config import ParameterError, ParameterReader
+from fjrc_sim.robot import FlexibleJointRobot
+
+Internals = dict[str, np.ndarray]
+
+
+class ControlLaw(Protocol):
+    name: str
+
+    def reset(self) -> None: ...
+
+    def update(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        theta: np.ndarray,
+        theta_dot: np.ndarray,
+        ref: ReferenceSample,
+        dt: float,
+    ) -> tuple[np.ndarray, Internals]: ...
+
+
+class ClampedIntegral:
+    """Int(e) by the rectangle rule, each component clamped to +-limit (rad s)."""
+
+    def __init__(self, limit_rad_s: np.ndarray) -> None:
+        self.limit_rad_s = np.asarray(limit_rad_s, dtype=float)
+        self.value = np.zeros_like(self.limit_rad_s)
+
+    def reset(self) -> None:
+        self.value = np.zeros_like(self.limit_rad_s)
+
+    def update(self, e: np.ndarray, dt: float) -> np.ndarray:
+        self.value = np.clip(self.value + e * dt, -self.limit_rad_s, self.limit_rad_s)
+        return self.value
+
+
+class NominalDynamics:
+    """N^(q) = M^(q) + J^, C^(q, q'), G^(q) of the nominal model, with its own Pinocchio data."""
+
+    def __init__(self, nominal: FlexibleJointRobot) -> None:
+        self.model = nominal.model
+        self.data = nominal.model.createData()
+        self.J = nominal.reflected_inertia_kg_m2
+        self.D = nominal.motor_damping_nm_s_per_rad
+        self.K = nominal.stiffness_nm_per_rad
+        self._upper = np.triu_indices(self.model.nv, 1)
+
+    def inertia(self, q: np.ndarray) -> np.ndarray:
+        """N^(q) = M^(q) + diag(J^), (6, 6) symmetric, kg m^2."""
+        m = pin.crba(self.model, self.data, q)
+        m.T[self._upper] = m[self._upper]  # crba fills the upper triangle only
+        m.flat[:: self.model.nv + 1] += self.J
+        return m
+
+    def coriolis(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """C^(q, q') (6, 6), Nm s/rad; M' - 2C is skew-symmetric."""
+        return pin.computeCoriolisMatrix(self.model, self.data, q, v)
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        return pin.computeGeneralizedGravity(self.model, self.data, q)
+
+
+class LinkError:
+    """e, e', Int(e), a_r, v_r, s of (8)-(10) for one pair of gains L1, L2."""
+
+    def __init__(self, gains: LinkErrorGains, integral_limit_rad_s: np.ndarray) -> None:
+        self.l1 = gains.lambda1_per_s
+        self.l2 = gains.lambda2_per_s2
+        self.integral = ClampedIntegral(integral_limit_rad_s)
+
+    def update(self, q: np.ndarray, v: np.ndarray, ref: ReferenceSample, dt: float) -> Internals:
+        e = ref.q - q
+        e_dot = ref.qd - v
+        int_e = self.integral.update(e, dt)
+        v_r = ref.qd + self.l1 * e + self.l2 * int_e
+        return {
+            "e": e,
+            "e_dot": e_dot,
+            "int_e": int_e.copy(),
+            "a_r": ref.qdd + self.l1 * e_dot + self.l2 * e,
+            "v_r": v_r,
+            "s": v - v_r,
+        }
+
+
+class CtHinfLaw:
+    """The paper's computed torque + nonlinear H-infinity law (see the module docstring)."""
+
+    name = "ct_hinf"
+
+    def __init__(
+        self,
+        nominal: FlexibleJointRobot,
+        gains: CtHinfGains,
+        integral_limit_rad_s: np.ndarray,
+        p_matrix: np.ndarray,
+        r_matrix: np.ndarray,
+    ) -> None:
+        n = nominal.model.nv
+        p_matrix = np.asarray(p_matrix, dtype=float)
+        r_matrix = np.asarray(r_matrix, dtype=float)
+        if p_matrix.shape != (n, n) or not np.allclose(p_matrix, p_matrix.T) or np.linalg.eigvalsh(p_matrix)[0] <= 0:
+            raise ValueError(f"P must be a symmetric positive definite {n}x{n} matrix")
+        if r_matrix.shape != (n, n) or np.linalg.matrix_rank(r_matrix) < n:
+            raise ValueError(f"R must be an invertible {n}x{n} matrix (R^T R > 0)")
+        self._dynamics = NominalDynamics(nominal)
+        self._desired = DesiredTorqueModel(nominal)
+        self._link = LinkError(gains.link, integral_limit_rad_s)
+        self._kp = gains.elastic_kp_per_s
+        self._kd = gains.elastic_kd_per_s
+        self._p = 0.5 * (p_matrix + p_matrix.T)
+        self._rtr_inv = np.linalg.inv(r_matrix.T @ r_matrix)
+        dyn = self._dynamics
+        self._j_over_k = dyn.J / dyn.K
+        self._d_over_k = dyn.D / dyn.K
+
+    def reset(self) -> None:
+        self._link.integral.reset()
+
+    def update(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        theta: np.ndarray,
+        theta_dot: np.ndarray,
+        ref: ReferenceSample,
+        dt: float,
+    ) -> tuple[np.ndarray, Internals]:
+        dyn = self._dynamics
+        signals = self._link.update(q, v, ref, dt)
+        desired = self._desired.evaluate(ref)
+        e_r = desired.h - dyn.K * (theta - q)
+        e_r_dot = desired.h_dot - dyn.K * (theta_dot - v)
+        n_hat = dyn.inertia(q)
+        tau_ct = (
+            n_hat @ signals["a_r"]
+            + dyn.coriolis(q, v) @ signals["v_r"]
+            + dyn.D * signals["v_r"]
+            + dyn.gravity(q)
+            + self._j_over_k * (desired.h_ddot + self._kd * e_r_dot)
+            + self._d_over_k * (desired.h_dot + self._kp * e_r)
+        )
+        # B^T P s with B = N^^-1 and N^ symmetric: N^^-T P s = solve(N^, P s)
+        tau_ro = -self._rtr_inv @ np.linalg.solve(n_hat, self._p @ signals["s"])
+        signals.update(e_r=e_r, e_r_dot=e_r_dot, h_d=desired.h, tau_ct=tau_ct, tau_ro=tau_ro)
+        return tau_ct + tau_ro, signals
+
+
+class CtRigidLaw:
+    """Computed torque on the rigid model (6): what one gets by ignoring the springs."""
+
+    name = "ct_rigid"
+
+    def __init__(self, nominal: FlexibleJointRobot, gains: RigidGains, integral_limit_rad_s: np.ndarray) -> None:
+        self._dynamics = NominalDynamics(nominal)
+        self._link = LinkError(gains.link, integral_limit_rad_s)
+        self._ks = gains.s_gain_nm_s_per_rad
+
+    def reset(self) -> None:
+        self._link.integral.reset()
+
+    def rigid_torque(self, q: np.ndarray, v: np.ndarray, ref: ReferenceSample, dt: float) -> tuple[np.ndarray, Internals]:
+        dyn = self._dynamics
+        signals = self._link.update(q, v, ref, dt)
+        tau_ct = (
+            dyn.inertia(q) @ signals["a_r"] + dyn.coriolis(q, v) @ signals["v_r"] + dyn.D * signals["v_r"] + dyn.gravity(q)
+        )
+        tau_ro = -self._ks * signals["s"]
+        signals.update(tau_ct=tau_ct, tau_ro=tau_ro)
+        return tau_ct + tau_ro, signals
+
+    def update(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        theta: np.ndarray,
+        theta_dot: np.ndarray,
+        ref: ReferenceSample,
+        dt: float,
+    ) -> tuple[np.ndarray, Internals]:
+        return self.rigid_torque(q, v, ref, dt)
+
+
+class SingularPerturbationLaw:
+    """Spong's composite control: rigid computed torque + fast damping Kf (q' - theta')."""
+
+    name = "singular_perturbation"
+
+    def __init__(
+        self, nominal: FlexibleJointRobot, gains: SingularPerturbationGains, integral_limit_rad_s: np.ndarray
+    ) -> None:
+        self._rigid = CtRigidLaw(nominal, gains.rigid, integral_limit_rad_s)
+        self._kf = gains.fast_damping_nm_s_per_rad
+
+    def reset(self) -> None:
+        self._rigid.reset()
+
+    def update(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        theta: np.ndarray,
+        theta_dot: np.ndarray,
+        ref: ReferenceSample,
+        dt: float,
+    ) -> tuple[np.ndarray, Internals]:
+        tau, signals = self._rigid.rigid_torque(q, v, ref, dt)
+        tau_fast = self._kf * (v - theta_dot)
+        signals["tau_fast"] = tau_fast
+        return tau + tau_fast, signals
+
+
+class PdGravityLaw:
+    """Motor-side PD with gravity compensation at the reference (see the module docstring)."""
+
+    name = "pd_gravity"
+
+    def __init__(self, nominal: FlexibleJointRobot, gains: PdGravityGains) -> None:
+        self._dynamics = NominalDynamics(nominal)
+        self._kp = gains.stiffness_nm_per_rad
+        self._kd = gains.damping_nm_s_per_rad
+
+    def reset(self) -> None:
+        """Stateless: nothing to reset."""
+
+    def update(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        theta: np.ndarray,
+        theta_dot: np.ndarray,
+        ref: ReferenceSample,
+        dt: float,
+    ) -> tuple[np.ndarray, Internals]:
+        gravity = self._dynamics.gravity(ref.q)
+        theta_d = ref.q + gravity / self._dynamics.K
+        tau_pd = self._kp * (theta_d - theta) + self._kd * (ref.qd - theta_dot)
+        signals = {"e": ref.q - q, "e_dot": ref.qd - v, "theta_error": theta_d - theta, "tau_ct": gravity + tau_pd}
+        return gravity + tau_pd, signals
+
+
+def make_law(
+    gains: ControllerGains,
+    nominal: FlexibleJointRobot,
+    p_matrix: np.ndarray | None = None,
+    r_matrix: np.ndarray | None = None,
+) -> ControlLaw:
+    """The law ``gains.law`` on the nominal model; ``ct_hinf`` needs P and R."""
+    limit = gains.integral_limit_rad_s
+    if gains.law == "ct_hinf":
+        if p_matrix is None or r_matrix is None:
+            raise ValueError("ct_hinf needs P and R (from the LMI certificate)")
+        return CtHinfLaw(nominal, gains.ct_hinf, limit, p_matrix, r_matrix)
+    if gains.law == "ct_rigid":
+        return CtRigidLaw(nominal, gains.ct_rigid, limit)
+    if gains.law == "singular_perturbation":
+        return SingularPerturbationLaw(nominal, gains.singular_perturbation, limit)
+    if gains.law == "pd_gravity":
+        return PdGravityLaw(nominal, gains.pd_gravity)
+    raise ValueError(f"unknown law {gains.law!r}, expected one of {LAW_NAMES}")
+
+
+def law_from_parameters(read: ParameterReader, nominal: FlexibleJointRobot) -> tuple[str, ControlLaw]:
+    """Validated gains (``config/controller.yaml``) and, for ``ct_hinf``, the stored LMI certificate.
+
+    A missing or stale certificate is a configuration error (``ParameterError``) whose message
+    says to rerun ``fjrc-synthesize``.
+    """
+    gains = ControllerGains.from_parameters(read)
+    if gains.law != "ct_hinf":
+        return gains.law, make_law(gains, nominal)
+    # imported here: the synthesis brings in cvxpy, which only ct_hinf's start-up needs
+    from fjrc_controller.lmi import CertificateError, load_certificate
+    from fjrc_controller.synthesis import resolve_inputs
+
+    inputs, config = resolve_inputs(read)
+    try:
+        certificate = load_certificate(config.certificate_path, inputs.hash)
+    except CertificateError as error:
+        raise ParameterError(str(error)) from error
+    return gains.law, make_law(gains, nominal, certificate.P, certificate.R)
