@@ -15,6 +15,7 @@ from fjrc_sim.config import ParameterReader
 from fjrc_sim.robot import N_JOINTS
 
 LAW_NAMES = ("ct_hinf", "ct_rigid", "pd_gravity", "singular_perturbation")
+ROBUST_TERMS = ("certificate", "scheduled")
 
 
 @dataclass(frozen=True)
@@ -37,11 +38,16 @@ class CtHinfGains:
     """The paper's law (9): Kp, Kd act on the elastic-torque error e_r = h_d - h and its rate.
 
     ``elastic_kp_per_s`` enters as K^-1 D^ Kp e_r, ``elastic_kd_per_s`` as K^-1 J^ Kd e_r'.
+    ``robust_term``: ``certificate`` is (16) with the LMI's constant P (the paper);
+    ``scheduled`` is (16) with P scheduled on the measured configuration, P(q) = R^T R N^(q) W N^(q),
+    i.e. tau_ro = -W N^(q) s with W = diag(``scheduled_bandwidth_rad_per_s``) (not certified by the LMI).
     """
 
     link: LinkErrorGains
     elastic_kp_per_s: np.ndarray
     elastic_kd_per_s: np.ndarray
+    robust_term: str
+    scheduled_bandwidth_rad_per_s: np.ndarray
 
     @classmethod
     def from_parameters(cls, read: ParameterReader, prefix: str = "ct_hinf") -> "CtHinfGains":
@@ -49,6 +55,10 @@ class CtHinfGains:
             link=LinkErrorGains.from_parameters(read, prefix),
             elastic_kp_per_s=read.vector(f"{prefix}.elastic_kp_per_s", N_JOINTS, positive=True),
             elastic_kd_per_s=read.vector(f"{prefix}.elastic_kd_per_s", N_JOINTS, positive=True),
+            robust_term=read.string(f"{prefix}.robust_term", choices=ROBUST_TERMS),
+            scheduled_bandwidth_rad_per_s=read.vector(
+                f"{prefix}.scheduled_bandwidth_rad_per_s", N_JOINTS, positive=True
+            ),
         )
 
 

@@ -9,7 +9,10 @@ factors, with its J^, D^, K^. Notation of the paper and ``shared/notes/control-l
 - ``ct_hinf``, the paper's law (8), (9), (16), (21) with the notes' fixes:
       tau_ct = N^ a_r + Cn^ v_r + G^ + K^-1 J^ (h_d'' + Kd e_r') + K^-1 D^ (h_d' + Kp e_r)
       tau_ro = -(R^T R)^-1 N^(q)^-T P s
-  P and R come from the LMI certificate (``fjrc-synthesize``).
+  P and R come from the LMI certificate (``fjrc-synthesize``). Option ``robust_term: scheduled``
+  replaces the constant P by P(q) = R^T R N^(q) W N^(q), so tau_ro = -W N^(q) s: with a constant P
+  the s-dynamics matrix N^(q)^-1 (R^T R)^-1 N^(q)^-1 P swings with the configuration (its
+  eigenvalues vary 5x along a typical path of this arm), the scheduled one is W everywhere.
 - ``ct_rigid``: computed torque on the rigid model (6), springs ignored:
       tau = N^ a_r + Cn^ v_r + G^ - Ks s
 - ``singular_perturbation``: Spong's composite control, the rigid law plus a fast damping
@@ -141,23 +144,28 @@ class CtHinfLaw:
         nominal: FlexibleJointRobot,
         gains: CtHinfGains,
         integral_limit_rad_s: np.ndarray,
-        p_matrix: np.ndarray,
-        r_matrix: np.ndarray,
+        p_matrix: np.ndarray | None = None,
+        r_matrix: np.ndarray | None = None,
     ) -> None:
+        """P, R (6x6) from the certificate; needed unless ``gains.robust_term`` is ``scheduled``."""
         n = nominal.model.nv
-        p_matrix = np.asarray(p_matrix, dtype=float)
-        r_matrix = np.asarray(r_matrix, dtype=float)
-        if p_matrix.shape != (n, n) or not np.allclose(p_matrix, p_matrix.T) or np.linalg.eigvalsh(p_matrix)[0] <= 0:
-            raise ValueError(f"P must be a symmetric positive definite {n}x{n} matrix")
-        if r_matrix.shape != (n, n) or np.linalg.matrix_rank(r_matrix) < n:
-            raise ValueError(f"R must be an invertible {n}x{n} matrix (R^T R > 0)")
+        self._bandwidth = gains.scheduled_bandwidth_rad_per_s if gains.robust_term == "scheduled" else None
+        if self._bandwidth is None:
+            if p_matrix is None or r_matrix is None:
+                raise ValueError("ct_hinf with robust_term 'certificate' needs P and R (from the LMI certificate)")
+            p_matrix = np.asarray(p_matrix, dtype=float)
+            r_matrix = np.asarray(r_matrix, dtype=float)
+            if p_matrix.shape != (n, n) or not np.allclose(p_matrix, p_matrix.T) or np.linalg.eigvalsh(p_matrix)[0] <= 0:
+                raise ValueError(f"P must be a symmetric positive definite {n}x{n} matrix")
+            if r_matrix.shape != (n, n) or np.linalg.matrix_rank(r_matrix) < n:
+                raise ValueError(f"R must be an invertible {n}x{n} matrix (R^T R > 0)")
+            self._p = 0.5 * (p_matrix + p_matrix.T)
+            self._rtr_inv = np.linalg.inv(r_matrix.T @ r_matrix)
         self._dynamics = NominalDynamics(nominal)
         self._desired = DesiredTorqueModel(nominal)
         self._link = LinkError(gains.link, integral_limit_rad_s)
         self._kp = gains.elastic_kp_per_s
         self._kd = gains.elastic_kd_per_s
-        self._p = 0.5 * (p_matrix + p_matrix.T)
-        self._rtr_inv = np.linalg.inv(r_matrix.T @ r_matrix)
         dyn = self._dynamics
         self._j_over_k = dyn.J / dyn.K
         self._d_over_k = dyn.D / dyn.K
@@ -189,8 +197,11 @@ class CtHinfLaw:
             + self._j_over_k * (desired.h_ddot + self._kd * e_r_dot)
             + self._d_over_k * (desired.h_dot + self._kp * e_r)
         )
-        # B^T P s with B = N^^-1 and N^ symmetric: N^^-T P s = solve(N^, P s)
-        tau_ro = -self._rtr_inv @ np.linalg.solve(n_hat, self._p @ signals["s"])
+        if self._bandwidth is not None:
+            tau_ro = -self._bandwidth * (n_hat @ signals["s"])
+        else:
+            # B^T P s with B = N^^-1 and N^ symmetric: N^^-T P s = solve(N^, P s)
+            tau_ro = -self._rtr_inv @ np.linalg.solve(n_hat, self._p @ signals["s"])
         signals.update(e_r=e_r, e_r_dot=e_r_dot, h_d=desired.h, tau_ct=tau_ct, tau_ro=tau_ro)
         return tau_ct + tau_ro, signals
 
@@ -297,11 +308,9 @@ def make_law(
     p_matrix: np.ndarray | None = None,
     r_matrix: np.ndarray | None = None,
 ) -> ControlLaw:
-    """The law ``gains.law`` on the nominal model; ``ct_hinf`` needs P and R."""
+    """The law ``gains.law`` on the nominal model; ``ct_hinf`` with the certificate needs P and R."""
     limit = gains.integral_limit_rad_s
     if gains.law == "ct_hinf":
-        if p_matrix is None or r_matrix is None:
-            raise ValueError("ct_hinf needs P and R (from the LMI certificate)")
         return CtHinfLaw(nominal, gains.ct_hinf, limit, p_matrix, r_matrix)
     if gains.law == "ct_rigid":
         return CtRigidLaw(nominal, gains.ct_rigid, limit)
@@ -313,13 +322,14 @@ def make_law(
 
 
 def law_from_parameters(read: ParameterReader, nominal: FlexibleJointRobot) -> tuple[str, ControlLaw]:
-    """Validated gains (``config/controller.yaml``) and, for ``ct_hinf``, the stored LMI certificate.
+    """Validated gains (``config/controller.yaml``) and, for ``ct_hinf``, the stored LMI certificate
+    (not read with ``robust_term: scheduled``).
 
     A missing or stale certificate is a configuration error (``ParameterError``) whose message
     says to rerun ``fjrc-synthesize``.
     """
     gains = ControllerGains.from_parameters(read)
-    if gains.law != "ct_hinf":
+    if gains.law != "ct_hinf" or gains.ct_hinf.robust_term == "scheduled":
         return gains.law, make_law(gains, nominal)
     # imported here: the synthesis brings in cvxpy, which only ct_hinf's start-up needs
     from fjrc_controller.lmi import CertificateError, load_certificate

@@ -1,0 +1,55 @@
+# Controller node fjrc_controller: the law, its gains (src/fjrc_controller/gains.py, laws.py) and the
+# supervisor (src/fjrc_controller/supervisor.py). Per-joint lists are joint_1..joint_6; a single
+# number applies to every joint. Gains were chosen with scripts/tune_gains.py (linearised closed
+# loop at 1 kHz with zero-order hold along the test path, every inertia/stiffness +-30 % corner and
+# payload 0 kg; then the nonlinear plant); its output is the record of the margins.
+fjrc_controller:
+  ros__parameters:
+    law: ct_hinf              # ct_hinf | ct_rigid | pd_gravity | singular_perturbation
+    control_period_s: 0.001
+    publish_internals: true
+    diagnostics_period_s: 1.0
+    watchdog:
+      stale_after_periods: 5
+    hold:
+      # motor-side PD of the hold command (gravity compensation at the hold position): the
+      # pd_gravity gains, stable on every plant scenario
+      stiffness_nm_per_rad: [8.0e+6, 5.0e+6, 1.25e+7, 2.0e+5, 2.0e+6, 1.0e+6]
+      damping_nm_s_per_rad: [48400.0, 96800.0, 51840.0, 1296.0, 2592.0, 7776.0]
+
+    # |Int(e)| clamp per joint (anti-windup). The largest integral the scenarios need is
+    # 4e-4 rad s (payload 0 kg against the 165 kg model, joint 5): 12x headroom.
+    integral_limit_rad_s: 0.005
+
+    ct_hinf:
+      # e'' + L1 e' + L2 e = 0 on s = 0: a critically damped 30 rad/s (4.8 Hz) pair, a sixth of
+      # the lowest locked-link elastic mode (8.6 Hz coupled) ... limited by the elastic modes.
+      lambda1_per_s: 60.0
+      lambda2_per_s2: 900.0
+      # K^-1 J^ Kd e_r': damps the elastic modes (joint 6 has the stiffest, lightest wrist).
+      elastic_kd_per_s: [200.0, 400.0, 200.0, 400.0, 400.0, 800.0]
+      # K^-1 D^ Kp e_r, as the paper writes it: D^ Kp / J^ adds <= 3 % to the squared elastic
+      # frequency even at Kp = 100 1/s, so this term does next to nothing (see the report).
+      elastic_kp_per_s: 100.0
+      # certificate: (16) with the LMI's constant P (the paper). scheduled: P(q) = R^T R N^(q) W N^(q),
+      # i.e. tau_ro = -W N^(q) s with W below (not covered by the LMI certificate).
+      robust_term: certificate
+      scheduled_bandwidth_rad_per_s: [20.0, 20.0, 10.0, 20.0, 20.0, 80.0]
+
+    ct_rigid:
+      # Ignoring the springs, link feedback to the motor torque is non-collocated: it destabilises
+      # the elastic modes at any useful gain. These are about the largest that stay (barely) stable.
+      lambda1_per_s: [2.0, 1.0, 2.0, 1.0, 1.0, 1.0]
+      lambda2_per_s2: [1.0, 0.25, 1.0, 0.25, 0.25, 0.25]
+      s_gain_nm_s_per_rad: [249.0, 246.0, 127.0, 10.9, 11.4, 5.3]
+
+    singular_perturbation:
+      lambda1_per_s: 60.0
+      lambda2_per_s2: 900.0
+      s_gain_nm_s_per_rad: [12440.0, 24580.0, 12650.0, 1090.0, 1140.0, 850.0]
+      # fast damping Kf (q' - theta'): 400 J^ (800 J^ on joint 6), Nm s/rad
+      fast_damping_nm_s_per_rad: [96800.0, 96800.0, 51840.0, 5184.0, 5184.0, 3888.0]
+
+    pd_gravity:
+      stiffness_nm_per_rad: [8.0e+6, 5.0e+6, 1.25e+7, 2.0e+5, 2.0e+6, 1.0e+6]
+      damping_nm_s_per_rad: [48400.0, 96800.0, 51840.0, 1296.0, 2592.0, 7776.0]
