@@ -1,4 +1,11 @@
 #!/usr/bin/env bash
-# Set up (.venv, install) and run the main job.
+# Set up (.venv, install) and run the main job: every scenario with every law, each run
+# recorded to an MCAP bag, measured (metrics.json) and plotted; then the table and figures.
+#   ./scripts/demo.sh            all scenarios x laws into runs/ (reuses finished runs)
+#   ./scripts/demo.sh --quick    one run: nominal plant, the paper's law
 source "$(dirname "${BASH_SOURCE[0]}")/_setup.sh"
-exec .venv/bin/fjrc-sim --demo "$@"
+if [ "${1:-}" = "--quick" ]; then
+    shift
+    exec fjrc-run --scenario nominal --law ct_hinf --out "runs/quick_$(date +%Y%m%d_%H%M%S)" "$@"
+fi
+exec fjrc-report --runs runs "$@"
