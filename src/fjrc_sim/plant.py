@@ -29,12 +29,14 @@ Accuracy at these sub-steps, 1 s under a varying torque against DOP853 at 1e-12:
 over 2 s of undamped free swinging: 6e-8 of the peak kinetic energy (tests/test_plant.py).
 
 In one right-hand side only the link acceleration is nonlinear. Everything else
-(q' = v, theta' = theta_dot, the motor equation with tau held over the period) is one
-constant matrix acting on the state augmented with a constant 1, so a stage costs the
-stage point (2 ufuncs), one matrix-vector product, the elastic torque as a second small
-product, one ABA call and a copy, all on preallocated buffers; the four slopes are
-combined with one product per sub-step. Per sub-step that is about 25 Python-level calls
-instead of about 60, and about 30 % less time (ABA itself is about half of what is left).
+(q' = v, theta' = theta_dot, the motor equation with tau held over the period) is linear
+and constant, so every RK4 stage point, and the sub-step's result, is a constant matrix
+times the work vector [x, tau / J, a_1 .. a_4] (the a_i: the stages' link accelerations).
+A stage then costs one small product (its point q, v, h), one ABA call and one copy, on
+preallocated buffers, and the sub-step one more product and a copy: 10 numpy/Pinocchio
+calls per sub-step (about 60 for the textbook form). A 1 ms period of the nominal plant (3 sub-steps)
+costs about 90 us, against about 145 us for the previous, 25-call form and about 350 us
+textbook; ABA is about half of it.
 """
 
 from __future__ import annotations
@@ -78,8 +80,8 @@ class PlantState:
 class FlexibleJointPlant:
     """Integrates (1)-(2) for one robot (true, possibly scaled, parameters).
 
-    The state lives in one preallocated vector ``[q, v, theta, theta_dot, 1]`` (25,);
-    :attr:`state` returns a copy as a :class:`PlantState`.
+    The state ``[q, v, theta, theta_dot]`` (24,) lives at the head of one preallocated work
+    vector (see :meth:`advance`); :attr:`state` returns a copy as a :class:`PlantState`.
     """
 
     def __init__(self, robot: FlexibleJointRobot, state: PlantState) -> None:
@@ -91,53 +93,36 @@ class FlexibleJointPlant:
         self._k = robot.stiffness_nm_per_rad
         self._d = robot.motor_damping_nm_s_per_rad
         self._j_inv = 1.0 / robot.reflected_inertia_kg_m2
-        size = 4 * n + 1
         q, v, theta, theta_dot = (slice(i * n, (i + 1) * n) for i in range(4))
-        one = 4 * n
         self._blocks = (q, v, theta, theta_dot)
 
-        # d/dt x = linear @ x, except the link-acceleration rows (filled by ABA). The last
-        # column carries tau / J (set per step); the last row is 0, so x[-1] stays 1.
-        linear = np.zeros((size, size))
+        # d/dt x = A x + B u + E a with u = tau / J and a the link acceleration (ABA) at
+        # z = Z x = [q, v, h = K (theta - q)]
+        size = 4 * n
+        a = np.zeros((size, size))
         eye = np.eye(n)
-        linear[q, v] = eye
-        linear[theta, theta_dot] = eye
-        linear[theta_dot, q] = np.diag(self._k * self._j_inv)
-        linear[theta_dot, theta] = np.diag(-self._k * self._j_inv)
-        linear[theta_dot, theta_dot] = np.diag(-self._d * self._j_inv)
-        self._linear = linear
-        self._torque_column = linear[theta_dot, one]  # view: tau / J goes here
-        # h = K (theta - q) = elastic @ x
-        elastic = np.zeros((n, size))
-        elastic[:, q] = np.diag(-self._k)
-        elastic[:, theta] = np.diag(self._k)
-        self._elastic = elastic
+        a[q, v] = eye
+        a[theta, theta_dot] = eye
+        a[theta_dot, q] = np.diag(self._k * self._j_inv)
+        a[theta_dot, theta] = np.diag(-self._k * self._j_inv)
+        a[theta_dot, theta_dot] = np.diag(-self._d * self._j_inv)
+        z = np.zeros((3 * n, size))
+        z[:n, q] = eye
+        z[n : 2 * n, v] = eye
+        z[2 * n :, q] = np.diag(-self._k)
+        z[2 * n :, theta] = np.diag(self._k)
+        self._a, self._z = a, z
 
-        self._x = np.zeros(size)
-        self._x[one] = 1.0
-        self._stage = np.zeros(size)
-        self._slopes = np.zeros((4, size))
-        self._increment = np.zeros(size)
-        self._h = np.zeros(n)
-        self._weights = np.zeros(4)
-        # 0-d arrays: numpy multiplies by them faster than by Python floats
-        self._offsets = [np.zeros(()) for _ in _STAGE_OFFSETS]
+        # work vector w = [x (24), u (6), a_1 .. a_4 (6 each)]: every RK4 stage point and the
+        # step's result are linear in it (matrices built per step size in _stage_matrices)
+        self._w = np.zeros(size + n + 4 * n)
+        self._x = self._w[:size]
+        self._u = self._w[size : size + n]
+        self._stage_input = np.zeros(3 * n)
+        self._next_x = np.zeros(size)
         self._step_s = 0.0
-        # Per stage: (point, its q view, its v view, its slope, the slope's link-acceleration
-        # view, the previous stage's slope, the offset c_i h), built once: stage 0 evaluates
-        # at x itself, the others at the stage buffer.
-        self._stages = [
-            (
-                point,
-                point[q],
-                point[v],
-                self._slopes[i],
-                self._slopes[i, v],
-                self._slopes[i - 1],
-                self._offsets[i],
-            )
-            for i, point in enumerate((self._x, self._stage, self._stage, self._stage))
-        ]
+        self._stages: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._result_matrix = np.zeros((size, self._w.size))
         self.state = state
 
     @classmethod
@@ -189,27 +174,55 @@ class FlexibleJointPlant:
         return self.state
 
     def advance(self, tau: np.ndarray, duration_s: float, substeps: int) -> None:
-        """As :meth:`step`, without building a :class:`PlantState` (the 1 kHz path)."""
-        h = duration_s / substeps
-        if h != self._step_s:
-            np.multiply(_WEIGHTS, h, out=self._weights)
-            for offset, c in zip(self._offsets, _STAGE_OFFSETS):
-                offset[()] = c * h
-            self._step_s = h
-        np.multiply(tau, self._j_inv, out=self._torque_column)
-        x, stage, increment = self._x, self._stage, self._increment
-        linear, elastic, torque, model, data = self._linear, self._elastic, self._h, self._model, self._data
-        stages = self._stages
+        """As :meth:`step`, without building a :class:`PlantState` (the 1 kHz path).
+
+        Per sub-step: for each of the four stages one product gives its point z_i (q, v, h)
+        from the work vector, one ABA call its link acceleration a_i, stored into the work
+        vector; one last product gives the new state: 10 numpy/Pinocchio calls per sub-step.
+        """
+        step_s = duration_s / substeps
+        if step_s != self._step_s:
+            self._stage_matrices(step_s)
+        np.multiply(tau, self._j_inv, out=self._u)
+        x, w, z, next_x = self._x, self._w, self._stage_input, self._next_x
+        q, v, h = z[: self._n], z[self._n : 2 * self._n], z[2 * self._n :]
+        # np.dot with out= is about 25 % cheaper than np.matmul on these small products
+        model, data, aba, dot = self._model, self._data, pin.aba, np.dot
+        stages, result = self._stages, self._result_matrix
         for _ in range(substeps):
-            for i, (point, q, v, slope, acceleration, previous, offset) in enumerate(stages):
-                if i:
-                    np.multiply(previous, offset, out=increment)
-                    np.add(x, increment, out=stage)
-                np.matmul(linear, point, out=slope)
-                np.matmul(elastic, point, out=torque)
-                acceleration[:] = pin.aba(model, data, q, v, torque)
-            np.matmul(self._weights, self._slopes, out=increment)
-            np.add(x, increment, out=x)
+            for matrix, inputs, acceleration in stages:
+                dot(matrix, inputs, out=z)
+                acceleration[:] = aba(model, data, q, v, h)
+            dot(result, w, out=next_x)
+            x[:] = next_x
+
+    def _stage_matrices(self, step_s: float) -> None:
+        """RK4 as linear maps of the work vector w = [x, u, a_1 .. a_4] for sub-step ``step_s``.
+
+        With X_i the map w -> stage point x_i (X_1 picks x) and K_i = A X_i + B + E_i the map
+        w -> slope k_i = A x_i + B u + E a_i, the classic tableau gives X_{i+1} = X_1 + c_{i+1} h K_i
+        and x_new = X_1 + h (K_1 + 2 K_2 + 2 K_3 + K_4) / 6. Stage i reads only x, u and
+        a_1 .. a_{i-1}, so its matrix Z X_i is cut to those columns.
+        """
+        n, size, width = self._n, 4 * self._n, self._w.size
+        _, v_rows, _, theta_dot_rows = self._blocks
+        pick_x = np.zeros((size, width))
+        pick_x[:, :size] = np.eye(size)
+        slopes = []
+        stages = []
+        point = pick_x
+        for i, offset in enumerate(_STAGE_OFFSETS):
+            if i:
+                point = pick_x + offset * step_s * slopes[-1]
+            columns = size + n + n * i  # x, u, a_1 .. a_i-1
+            stages.append((self._z @ point[:, :columns], self._w[:columns], self._w[columns : columns + n]))
+            slope = self._a @ point
+            slope[theta_dot_rows, size : size + n] += np.eye(n)  # B u: u = tau / J enters theta''
+            slope[v_rows, columns : columns + n] += np.eye(n)  # E a_i: q'' = a_i
+            slopes.append(slope)
+        self._result_matrix = pick_x + step_s * sum(weight * k for weight, k in zip(_WEIGHTS, slopes))
+        self._stages = stages
+        self._step_s = step_s
 
     def energy(self, state: PlantState | None = None) -> float:
         """Kinetic + gravitational + spring energy, J (conserved when D = 0, tau = 0)."""
