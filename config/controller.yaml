@@ -22,17 +22,22 @@ fjrc_controller:
     integral_limit_rad_s: 0.005
 
     ct_hinf:
-      # e'' + L1 e' + L2 e = 0 on s = 0: a critically damped 30 rad/s (4.8 Hz) pair, a sixth of
-      # the lowest locked-link elastic mode (8.6 Hz coupled) ... limited by the elastic modes.
+      # e'' + L1 e' + L2 e = 0 on s = 0: a critically damped 30 rad/s (4.8 Hz) pair. Higher (40)
+      # loses the damping of the elastic modes (lowest coupled locked-link mode 8.6 Hz).
       lambda1_per_s: 60.0
       lambda2_per_s2: 900.0
-      # K^-1 J^ Kd e_r': damps the elastic modes (joint 6 has the stiffest, lightest wrist).
+      # K^-1 J^ Kd e_r': the damping of the elastic modes (joint 6: lightest link, stiffest mode).
       elastic_kd_per_s: [200.0, 400.0, 200.0, 400.0, 400.0, 800.0]
-      # K^-1 D^ Kp e_r, as the paper writes it: D^ Kp / J^ adds <= 3 % to the squared elastic
-      # frequency even at Kp = 100 1/s, so this term does next to nothing (see the report).
-      elastic_kp_per_s: 100.0
+      # K^-1 D^ Kp e_r as the paper writes it. D^ Kp / J^ is what Kp adds to the squared elastic
+      # frequency: 0.1 % of it at Kp = 10, 1.6 % at 100. Kp >= 1e3 does act (more elastic damping)
+      # but then the e_r loop holds h to the nominal h_d, which is wrong when the model is: with
+      # +30 % inertia / -30 % stiffness the RMS error grows 1.7x at Kp = 1e3, 12x at 1e4.
+      elastic_kp_per_s: 10.0
       # certificate: (16) with the LMI's constant P (the paper). scheduled: P(q) = R^T R N^(q) W N^(q),
       # i.e. tau_ro = -W N^(q) s with W below (not covered by the LMI certificate).
+      # With these gains the certificate's P must give a robust gain (R^T R)^-1 N_c^-1 P of about
+      # W_c N_c at the region centre, W_c = [5, 20, 5, 20, 20, 40] rad/s (checked with that interim P;
+      # a uniform 10 rad/s loses stability with payload 0 kg: the constant P's gain swings with q).
       robust_term: certificate
       scheduled_bandwidth_rad_per_s: [20.0, 20.0, 10.0, 20.0, 20.0, 80.0]
 

@@ -114,3 +114,29 @@ def test_snap_enters_h_ddot_through_the_mass_matrix(model, pinocchio_model, refe
     mass = pin.crba(pm, pd, ref.q)
     mass = np.triu(mass) + np.triu(mass, 1).T
     np.testing.assert_allclose(difference, mass @ bump, rtol=1e-9, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def table(model, reference):
+    from fjrc_controller.desired_torque import DesiredTorqueTable
+
+    return DesiredTorqueTable(model, reference, step_s=1e-3)
+
+
+def test_the_table_is_exact_at_its_nodes_and_interpolates_to_1e8(model, reference, table):
+    rng = np.random.default_rng(2)
+    nodes = np.arange(0, 2001, 97) * 1e-3
+    between = rng.uniform(0.0, reference.duration_s, 40)
+    for times, tolerance in ((nodes, 1e-12), (between, 1e-8)):
+        for t in times:
+            exact, read = model.evaluate(reference.sample(t)), table.at(t)
+            for field in ("h", "h_dot", "h_ddot"):
+                error = np.abs(getattr(read, field) - getattr(exact, field)).max()
+                assert error <= tolerance * np.abs(getattr(exact, field)).max(), (t, field, error)
+
+
+def test_the_table_holds_outside_the_reference_like_the_reference(model, reference, table):
+    for t in (-0.5, reference.duration_s + 0.5):
+        exact, read = model.evaluate(reference.sample(t)), table.at(t)
+        np.testing.assert_array_equal(read.h, exact.h)
+        np.testing.assert_array_equal(read.h_ddot, exact.h_ddot)

@@ -219,3 +219,21 @@ def test_make_law_refuses_ct_hinf_without_p(nominal_robot, gains):
 def test_ct_hinf_rejects_a_bad_certificate(nominal_robot, gains, p, r, match):
     with pytest.raises(ValueError, match=match):
         CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, p, r)
+
+
+def test_ct_hinf_with_a_tabulated_h_d_gives_the_same_torque(nominal_robot, gains, some_p):
+    from fjrc_controller.desired_torque import DesiredTorqueTable
+
+    t = np.linspace(0.0, 1.0, 11)
+    reference = SplineReference(t, Q0 + 0.3 * np.sin(np.pi * t)[:, None] ** 2 * np.array([1, -1, 1, 1, -1, 1]))
+    model = DesiredTorqueModel(nominal_robot)
+    table = DesiredTorqueTable(model, reference, step_s=1e-3)
+    exact_law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)
+    table_law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)
+    for time_s in (0.1234, 0.5, 0.8765):
+        ref = reference.sample(time_s)
+        state = state_on(ref, nominal_robot, model.evaluate(ref))
+        q, v, theta, theta_dot = state[0] + 1e-4, state[1] - 1e-3, state[2], state[3]
+        tau_exact, _ = exact_law.update(time_s, q, v, theta, theta_dot, ref, DT)
+        tau_table, _ = table_law.update(time_s, q, v, theta, theta_dot, ref, DT, desired=table.at(time_s))
+        np.testing.assert_allclose(tau_table, tau_exact, rtol=1e-9, atol=1e-6)

@@ -19,16 +19,24 @@ finite differences); h and h' agree with ``pin.rnea`` and ``pin.computeRNEADeriv
 rounding, h'' with finite differences of h' (tests/test_desired_torque.py).
 
 Spatial vectors use Pinocchio's order: motion (linear, angular), force (force, moment).
+
+The exact evaluation costs 0.15-0.4 ms per sample here (numpy-bound, load-dependent), more than a
+1 kHz tick can spare. h_d depends on the reference only, so :class:`DesiredTorqueTable` computes
+it once per reference on the control grid (batched: ~0.05 ms per sample) and reads it back in a
+few microseconds: exact at the grid nodes, quintic Hermite interpolation (matching h, h', h'' at
+both nodes) in between.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
-from fjrc_controller.reference import ReferenceSample
+from fjrc_controller.reference import ReferenceSample, SplineReference
 from fjrc_sim.robot import FlexibleJointRobot
 
 
@@ -174,3 +182,68 @@ class DesiredTorqueModel:
             h_dot=projections[1, ..., 0] + projections[0, ..., 1],
             h_ddot=projections[2, ..., 0] + 2.0 * projections[1, ..., 1] + projections[0, ..., 2],
         )
+
+
+# p(u) on [0, 1] from (p0, p0', p0'', p1, p1', p1'') (derivatives in u): p(u) = [1 u .. u^5] @ _HERMITE @ nodes
+_HERMITE = np.array(
+    [
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 0.0, 0.0, 0.0],
+        [0.0, 0.0, 0.5, 0.0, 0.0, 0.0],
+        [-10.0, -6.0, -1.5, 10.0, -4.0, 0.5],
+        [15.0, 8.0, 1.5, -15.0, 7.0, -1.0],
+        [-6.0, -3.0, -0.5, 6.0, -3.0, 0.5],
+    ]
+)
+
+
+class DesiredTorqueTable:
+    """h_d, h_d', h_d'' of one reference, computed on a uniform grid and read back at any time.
+
+    ``at(t)`` for t in (0, duration) interpolates between the two neighbouring nodes with the
+    quintic that matches h, h', h'' at both (exact at the nodes; in between its h'' error is of
+    order step^4 h^(6)); outside it returns the held reference's values, as ``SplineReference.sample``
+    holds the reference still there.
+    """
+
+    def __init__(self, model: DesiredTorqueModel, reference: SplineReference, step_s: float, chunk: int = 500) -> None:
+        if step_s <= 0.0:
+            raise ValueError(f"step must be > 0 s, got {step_s}")
+        self.duration_s = reference.duration_s
+        self.step_s = step_s
+        intervals = max(1, math.ceil(self.duration_s / step_s - 1e-9))
+        times = np.minimum(np.arange(intervals + 1) * step_s, self.duration_s)
+        nodes = []
+        for start in range(0, times.size, chunk):
+            sample = reference.sample_inside(times[start : start + chunk])
+            batch = model.evaluate_batch(sample.q, sample.qd, sample.qdd, sample.q3, sample.q4)
+            nodes.append(np.stack((batch.h, batch.h_dot, batch.h_ddot), axis=1))
+        nodes = np.concatenate(nodes)  # (nodes, 3, 6): h, h', h''
+        widths = np.diff(times)
+        scale = np.stack((np.ones_like(widths), widths, widths**2), axis=1)[:, :, None]  # time -> u derivatives
+        ends = np.concatenate((nodes[:-1] * scale, nodes[1:] * scale), axis=1)  # (intervals, 6, joints)
+        self._coefficients = _HERMITE @ ends  # (intervals, 6 powers of u, joints)
+        self._starts = times[:-1]
+        self._widths = widths
+        self._before = model.evaluate(reference.sample(-1.0))
+        self._after = model.evaluate(reference.sample(self.duration_s + 1.0))
+
+    def at(self, t: float) -> DesiredTorque:
+        """h_d, h_d', h_d'' at reference time ``t`` (s)."""
+        if t <= 0.0:  # the same boundaries as SplineReference.sample
+            return self._before
+        if t >= self.duration_s:
+            return self._after
+        k = min(int(t / self.step_s), self._starts.size - 1)
+        w = self._widths[k]
+        u = (t - self._starts[k]) / w
+        u2, u3 = u * u, u * u * u
+        powers = np.array(
+            [
+                [1.0, u, u2, u3, u3 * u, u3 * u2],
+                [0.0, 1.0 / w, 2.0 * u / w, 3.0 * u2 / w, 4.0 * u3 / w, 5.0 * u3 * u / w],
+                [0.0, 0.0, 2.0 / w**2, 6.0 * u / w**2, 12.0 * u2 / w**2, 20.0 * u3 / w**2],
+            ]
+        )
+        h, h_dot, h_ddot = powers @ self._coefficients[k]
+        return DesiredTorque(h, h_dot, h_ddot)

@@ -23,6 +23,13 @@ factors, with its J^, D^, K^. Notation of the paper and ``shared/notes/control-l
   (below 1e-3 of q_d' here):
       theta_d = q_d + K^-1 G^(q_d),  tau = G^(q_d) + Kp (theta_d - theta) + Kd (q_d' - theta')
 
+``update(t, q, q', theta, theta', ref, dt, desired=None)``: t is the state's time (s), ref the
+reference sample at that time, dt the time since the previous update (s, for Int(e)); ``desired``
+optionally gives h_d, h_d', h_d'' of ``ref`` precomputed (``DesiredTorqueTable.at``), which only
+ct_hinf uses and otherwise computes exactly from ``ref`` (0.15-0.4 ms per tick here, against
+~0.01 ms from the table). internals: e, e_dot, int_e, a_r, v_r, s, tau_ct, tau_ro (+ e_r, e_r_dot,
+h_d for ct_hinf, tau_fast for singular_perturbation; e, e_dot, theta_error, tau_ct for pd_gravity).
+
 The link-error integral Int(e) is clamped component-wise to +-``integral_limit_rad_s``
 (anti-windup: at the clamp it stops integrating in that direction and unwinds at once
 when e changes sign) and is zeroed by ``reset()``, which the supervisor calls when a
@@ -36,7 +43,7 @@ from typing import Protocol
 import numpy as np
 import pinocchio as pin
 
-from fjrc_controller.desired_torque import DesiredTorqueModel
+from fjrc_controller.desired_torque import DesiredTorque, DesiredTorqueModel
 from fjrc_controller.gains import (
     LAW_NAMES,
     ControllerGains,
@@ -67,6 +74,7 @@ class ControlLaw(Protocol):
         theta_dot: np.ndarray,
         ref: ReferenceSample,
         dt: float,
+        desired: DesiredTorque | None = None,
     ) -> tuple[np.ndarray, Internals]: ...
 
 
@@ -182,10 +190,12 @@ class CtHinfLaw:
         theta_dot: np.ndarray,
         ref: ReferenceSample,
         dt: float,
+        desired: DesiredTorque | None = None,
     ) -> tuple[np.ndarray, Internals]:
         dyn = self._dynamics
         signals = self._link.update(q, v, ref, dt)
-        desired = self._desired.evaluate(ref)
+        if desired is None:
+            desired = self._desired.evaluate(ref)
         e_r = desired.h - dyn.K * (theta - q)
         e_r_dot = desired.h_dot - dyn.K * (theta_dot - v)
         n_hat = dyn.inertia(q)
@@ -238,6 +248,7 @@ class CtRigidLaw:
         theta_dot: np.ndarray,
         ref: ReferenceSample,
         dt: float,
+        desired: DesiredTorque | None = None,
     ) -> tuple[np.ndarray, Internals]:
         return self.rigid_torque(q, v, ref, dt)
 
@@ -265,6 +276,7 @@ class SingularPerturbationLaw:
         theta_dot: np.ndarray,
         ref: ReferenceSample,
         dt: float,
+        desired: DesiredTorque | None = None,
     ) -> tuple[np.ndarray, Internals]:
         tau, signals = self._rigid.rigid_torque(q, v, ref, dt)
         tau_fast = self._kf * (v - theta_dot)
@@ -294,6 +306,7 @@ class PdGravityLaw:
         theta_dot: np.ndarray,
         ref: ReferenceSample,
         dt: float,
+        desired: DesiredTorque | None = None,
     ) -> tuple[np.ndarray, Internals]:
         gravity = self._dynamics.gravity(ref.q)
         theta_d = ref.q + gravity / self._dynamics.K

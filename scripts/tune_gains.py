@@ -1,0 +1,323 @@
+#!/usr/bin/env python3
+"""Check the gains of config/controller.yaml: linear margins, closed-loop errors, tick cost.
+
+    .venv/bin/python scripts/tune_gains.py                       # everything, all laws
+    .venv/bin/python scripts/tune_gains.py --laws ct_hinf --skip-sims
+    .venv/bin/python scripts/tune_gains.py --certificate config/lmi/certificate.npz
+
+margins  The closed loop linearised at rest at configurations sampled along the planned
+         reference (config/trajectory.yaml, the tool rectangle), discretised exactly at the
+         control period with a zero-order hold (plant: link, motor, spring; law: its gains; the
+         link-error integral as the law computes it). For every plant scenario (link inertia and
+         stiffness x0.7 / x1 / x1.3, and payload 0 kg against the 165 kg model) it prints the
+         smallest damping ratio of the oscillatory closed-loop poles and the spectral radius
+         (< 1: stable), and, on the nominal plant, the gain margin: the largest factor on the
+         whole feedback that keeps every pole inside the unit circle.
+sims     The nonlinear plant (RK4, 10 sub-steps) on the planned reference: RMS joint error
+         after 0.5 s, RMS / max tool error |FK(q) - FK(q_d)|, peak |tau| against the drive limit,
+         peak |Int(e)| against its clamp.
+cost     Median wall time of one law update over many calls (this machine, now), for ct_hinf
+         also with h_d from a DesiredTorqueTable of the reference.
+
+ct_hinf needs P and R: from --certificate, or the interim P = N_c W N_c (R = I) with N_c = N^ at the
+reference's mid-range configuration and W = --robust-bandwidth (rad/s per joint), for which the
+robust gain (R^T R)^-1 N^^-1 P is W N_c at the centre. ``ct_hinf_scheduled`` is ct_hinf with
+``robust_term: scheduled``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+import timeit
+from dataclasses import replace
+
+import numpy as np
+import pinocchio as pin
+from scipy.linalg import expm
+
+from fjrc_controller.desired_torque import DesiredTorqueModel, DesiredTorqueTable
+from fjrc_controller.gains import ControllerGains
+from fjrc_controller.laws import CtHinfLaw, make_law
+from fjrc_controller.reference import SplineReference
+from fjrc_controller.trajectory import plan_from_files
+from fjrc_sim.config import ParameterReader, config_dir, load_parameter_files
+from fjrc_sim.plant import FlexibleJointPlant
+from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
+
+LAWS = ("ct_hinf", "ct_hinf_scheduled", "ct_rigid", "pd_gravity", "singular_perturbation")
+SCENARIOS = {  # name: (link inertia scale, stiffness scale, payload kg or None for the nominal 165 kg)
+    "nominal": (1.0, 1.0, None),
+    "inertia+30": (1.3, 1.0, None),
+    "inertia-30": (0.7, 1.0, None),
+    "stiffness+30": (1.0, 1.3, None),
+    "stiffness-30": (1.0, 0.7, None),
+    "inertia+30,stiffness-30": (1.3, 0.7, None),
+    "inertia-30,stiffness-30": (0.7, 0.7, None),
+    "inertia+30,stiffness+30": (1.3, 1.3, None),
+    "inertia-30,stiffness+30": (0.7, 1.3, None),
+    "payload0": (1.0, 1.0, 0.0),
+    "payload0,stiffness-30": (1.0, 0.7, 0.0),
+    "payload0,stiffness+30": (1.0, 1.3, 0.0),
+}
+
+
+def say(text: str) -> None:
+    print(text, flush=True)
+
+
+# ----------------------------------------------------------------------------- linear analysis
+
+
+def plant_matrices(robot: FlexibleJointRobot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x = [dq, dq', dtheta, dtheta'] about rest at q (springs wound by gravity), input dtau."""
+    n = q.size
+    m_inv = np.linalg.inv(robot.mass_matrix(q))
+    k, j, d = robot.stiffness_nm_per_rad, robot.reflected_inertia_kg_m2, robot.motor_damping_nm_s_per_rad
+    gravity_gradient = pin.computeGeneralizedGravityDerivatives(robot.model, robot.data, q)
+    a = np.zeros((4 * n, 4 * n))
+    a[:n, n : 2 * n] = np.eye(n)
+    a[n : 2 * n, :n] = -m_inv @ (np.diag(k) + gravity_gradient)
+    a[n : 2 * n, 2 * n : 3 * n] = m_inv @ np.diag(k)
+    a[2 * n : 3 * n, 3 * n :] = np.eye(n)
+    a[3 * n :, :n] = np.diag(k / j)
+    a[3 * n :, 2 * n : 3 * n] = -np.diag(k / j)
+    a[3 * n :, 3 * n :] = -np.diag(d / j)
+    b = np.zeros((4 * n, n))
+    b[3 * n :] = np.diag(1.0 / j)
+    return a, b
+
+
+def law_feedback(name: str, gains: ControllerGains, nominal: FlexibleJointRobot, q: np.ndarray, p, r):
+    """dtau = Fx x + Fz z at rest on a still reference q (z = Int(e) after this tick's update)."""
+    n = q.size
+    j, d, k = nominal.reflected_inertia_kg_m2, nominal.motor_damping_nm_s_per_rad, nominal.stiffness_nm_per_rad
+    n_hat = nominal.mass_matrix(q) + np.diag(j)
+    gravity_gradient = pin.computeGeneralizedGravityDerivatives(nominal.model, nominal.data, q)
+    fq, fv, ft, ftd, fz = (np.zeros((n, n)) for _ in range(5))
+    if name == "pd_gravity":
+        ft -= np.diag(gains.pd_gravity.stiffness_nm_per_rad)
+        ftd -= np.diag(gains.pd_gravity.damping_nm_s_per_rad)
+    else:
+        if name.startswith("ct_hinf"):
+            link = gains.ct_hinf.link
+            if name == "ct_hinf_scheduled":
+                robust = np.diag(gains.ct_hinf.scheduled_bandwidth_rad_per_s) @ n_hat
+            else:
+                robust = np.linalg.inv(r.T @ r) @ np.linalg.solve(n_hat, p)
+        else:
+            rigid = gains.ct_rigid if name == "ct_rigid" else gains.singular_perturbation.rigid
+            link, robust = rigid.link, np.diag(rigid.s_gain_nm_s_per_rad)
+        l1, l2 = np.diag(link.lambda1_per_s), np.diag(link.lambda2_per_s2)
+        # N^ a_r + D^ v_r + G^' dq - k s with a_r = -L1 dq' - L2 dq, v_r = -L1 dq + L2 z, s = dq' + L1 dq - L2 z
+        fq += -n_hat @ l2 - np.diag(d) @ l1 + gravity_gradient - robust @ l1
+        fv += -n_hat @ l1 - robust
+        fz += np.diag(d) @ l2 + robust @ l2
+        if name.startswith("ct_hinf"):  # K^-1 J^ Kd e_r' + K^-1 D^ Kp e_r with e_r = -K^ (dtheta - dq)
+            kd, kp = gains.ct_hinf.elastic_kd_per_s, gains.ct_hinf.elastic_kp_per_s
+            ftd -= np.diag(j * kd)
+            fv += np.diag(j * kd)
+            ft -= np.diag(d * kp)
+            fq += np.diag(d * kp)
+        if name == "singular_perturbation":
+            kf = gains.singular_perturbation.fast_damping_nm_s_per_rad
+            fv += np.diag(kf)
+            ftd -= np.diag(kf)
+    del k  # the law uses K^ only through h = K^ (theta - q), which cancels in e_r's K^-1 factors
+    return np.hstack([fq, fv, ft, ftd]), fz
+
+
+def closed_loop(plant: FlexibleJointRobot, feedback, q: np.ndarray, period_s: float, loop_gain: float = 1.0):
+    n = q.size
+    a, b = plant_matrices(plant, q)
+    block = expm(np.block([[a, b], [np.zeros((n, 5 * n))]]) * period_s)
+    ad, bd = block[: 4 * n, : 4 * n], block[: 4 * n, 4 * n :]
+    fx, fz = (loop_gain * f for f in feedback)
+    if not np.any(fz):  # no integral in this law: leave its (unused) integrator states out
+        return ad + bd @ fx
+    integrate = np.zeros((n, 4 * n))
+    integrate[:, :n] = -period_s * np.eye(n)  # z_k = z_{k-1} + dt e_k, e = -dq
+    top = np.hstack([ad + bd @ (fx + fz @ integrate), bd @ fz])
+    return np.vstack([top, np.hstack([integrate, np.eye(n)])])
+
+
+def pole_summary(matrix: np.ndarray, period_s: float) -> tuple[float, float]:
+    """(spectral radius, smallest damping ratio of the oscillatory poles, from s = log(z) / T)."""
+    z = np.linalg.eigvals(matrix)
+    s = np.log(z.astype(complex)) / period_s
+    oscillatory = np.abs(s.imag) > 1.0
+    zeta = -s.real[oscillatory] / np.abs(s[oscillatory])
+    return float(np.abs(z).max()), float(zeta.min()) if zeta.size else 1.0
+
+
+def gain_margin(plant, feedback, configurations, period_s: float) -> float:
+    def stable(factor: float) -> bool:
+        return all(pole_summary(closed_loop(plant, feedback(q), q, period_s, factor), period_s)[0] < 1.0 for q in configurations)
+
+    low, high = 1.0, 8.0
+    if not stable(low):
+        return 0.0
+    if stable(high):
+        return high
+    for _ in range(12):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if stable(middle) else (low, middle)
+    return low
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def build_plant(description: RobotDescription, scenario: str) -> FlexibleJointRobot:
+    inertia, stiffness, payload = SCENARIOS[scenario]
+    return FlexibleJointRobot.build(description, link_inertia_scale=inertia, stiffness_scale=stiffness, payload_mass_kg=payload)
+
+
+def build_law(name: str, gains: ControllerGains, nominal: FlexibleJointRobot, p, r):
+    if name == "ct_hinf":
+        return CtHinfLaw(nominal, replace(gains.ct_hinf, robust_term="certificate"), gains.integral_limit_rad_s, p, r)
+    if name == "ct_hinf_scheduled":
+        return CtHinfLaw(nominal, replace(gains.ct_hinf, robust_term="scheduled"), gains.integral_limit_rad_s)
+    return make_law(replace(gains, law=name), nominal)
+
+
+def simulate(law, plant_robot, reference: SplineReference, period_s: float, nominal: FlexibleJointRobot):
+    plant = FlexibleJointPlant.at_rest(plant_robot, reference.sample(0.0).q)
+    law.reset()
+    errors, tool_errors, peak_tau, peak_integral = [], [], np.zeros(6), np.zeros(6)
+    for k in range(int(round(reference.duration_s / period_s))):
+        t = k * period_s
+        s = plant.state
+        ref = reference.sample(t)
+        tau, internals = law.update(t, s.q, s.v, s.theta, s.theta_dot, ref, period_s)
+        if t >= 0.5:
+            errors.append(ref.q - s.q)
+            if k % 10 == 0:
+                tool_errors.append(np.linalg.norm(nominal.tool_position(ref.q) - nominal.tool_position(s.q)))
+        peak_tau = np.maximum(peak_tau, np.abs(tau))
+        if "int_e" in internals:
+            peak_integral = np.maximum(peak_integral, np.abs(internals["int_e"]))
+        plant.step(tau, period_s, 10)
+        if not plant.state.is_finite() or np.abs(plant.state.q - ref.q).max() > 1.0:
+            return None
+    errors = np.array(errors)
+    return {
+        "joint_rms_rad": float(np.sqrt(np.mean(np.sum(errors**2, axis=1)))),
+        "joint_rms_per_joint_rad": np.sqrt(np.mean(errors**2, axis=0)),
+        "tool_rms_mm": 1e3 * float(np.sqrt(np.mean(np.square(tool_errors)))),
+        "tool_max_mm": 1e3 * float(np.max(tool_errors)),
+        "peak_tau_nm": peak_tau,
+        "peak_integral_rad_s": peak_integral,
+    }
+
+
+def tick_cost_us(law, reference: SplineReference, period_s: float, nominal: FlexibleJointRobot, calls: int, table=None) -> float:
+    """Median time of one update; with ``table``, h_d comes from ``table.at`` (its time included)."""
+    rng = np.random.default_rng(0)
+    times = np.linspace(0.0, reference.duration_s, calls)
+    samples = [reference.sample(t) for t in times]
+    k = nominal.stiffness_nm_per_rad
+    timings = []
+    for t, ref in zip(times, samples):
+        q = ref.q + 1e-4 * rng.normal(size=6)
+        v = ref.qd + 1e-3 * rng.normal(size=6)
+        theta = q + nominal.gravity(q) / k
+        start = time.perf_counter()
+        law.update(0.0, q, v, theta, v, ref, period_s, None if table is None else table.at(t))
+        timings.append(time.perf_counter() - start)
+    return 1e6 * statistics.median(timings)
+
+
+# ----------------------------------------------------------------------------- main
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--laws", nargs="+", default=list(LAWS), choices=LAWS)
+    parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
+    parser.add_argument("--sim-scenarios", nargs="+", default=["nominal", "inertia+30,stiffness-30", "payload0"], choices=list(SCENARIOS))
+    parser.add_argument("--robust-bandwidth", nargs=6, type=float, default=[5.0, 20.0, 5.0, 20.0, 20.0, 40.0])
+    parser.add_argument("--certificate", help="LMI certificate (.npz) for ct_hinf instead of the interim P")
+    parser.add_argument("--configurations", type=int, default=8, help="points along the reference for the margins")
+    parser.add_argument("--tick-calls", type=int, default=2000)
+    parser.add_argument("--skip-margins", action="store_true")
+    parser.add_argument("--skip-sims", action="store_true")
+    parser.add_argument("--skip-cost", action="store_true")
+    args = parser.parse_args()
+
+    files = [config_dir() / "robot.yaml", config_dir() / "controller.yaml"]
+    params = load_parameter_files(files, "fjrc_controller")
+    read = ParameterReader(params)
+    description = RobotDescription.from_parameters(read)
+    gains = ControllerGains.from_parameters(read)
+    period_s = read.number("control_period_s", positive=True)
+    nominal = FlexibleJointRobot.build(description)
+    say("planning the reference (config/trajectory.yaml) ...")
+    planned = plan_from_files(nominal)
+    reference = planned.reference
+    centre = 0.5 * (planned.joint_min_rad + planned.joint_max_rad)
+    if args.certificate:
+        from fjrc_controller.lmi import read_certificate
+
+        certificate = read_certificate(args.certificate)
+        p, r = certificate.P, certificate.R
+        say(f"ct_hinf: P, R from {args.certificate} (gamma {certificate.gamma:.4g})")
+    else:
+        n_c = nominal.mass_matrix(centre) + np.diag(nominal.reflected_inertia_kg_m2)
+        p, r = n_c @ np.diag(args.robust_bandwidth) @ n_c, np.eye(6)
+        say(f"ct_hinf: interim P = N_c W N_c, R = I, W = {args.robust_bandwidth} rad/s, N_c at {np.round(centre, 3)}")
+    say(f"reference: {reference.duration_s:.2f} s, peak joint speed {np.round(planned.peak_joint_speed_rad_per_s, 3)} rad/s")
+
+    if not args.skip_margins:
+        configurations = [reference.sample(t).q for t in np.linspace(0.0, reference.duration_s, args.configurations)]
+        say(f"\nmargins: smallest damping ratio / spectral radius over {len(configurations)} configurations")
+        for name in args.laws:
+            def feedback(q, name=name):
+                return law_feedback(name, gains, nominal, q, p, r)
+
+            line = []
+            for scenario in args.scenarios:
+                plant = build_plant(description, scenario)
+                worst = [pole_summary(closed_loop(plant, feedback(q), q, period_s), period_s) for q in configurations]
+                line.append(f"{scenario} {min(w[1] for w in worst):.3f}/{max(w[0] for w in worst):.4f}")
+            margin = gain_margin(build_plant(description, "nominal"), feedback, configurations[:: max(1, len(configurations) // 4)], period_s)
+            say(f"  {name:22s} gain margin (nominal) {margin:.2f}; " + "; ".join(line))
+
+    if not args.skip_sims:
+        say(f"\nclosed loop on the reference ({reference.duration_s:.1f} s each)")
+        for scenario in args.sim_scenarios:
+            plant = build_plant(description, scenario)
+            for name in args.laws:
+                result = simulate(build_law(name, gains, nominal, p, r), plant, reference, period_s, nominal)
+                if result is None:
+                    say(f"  {scenario:24s} {name:22s} DIVERGED")
+                    continue
+                limit = description.drives.torque_limit_nm
+                say(
+                    f"  {scenario:24s} {name:22s} joint RMS {result['joint_rms_rad']:.2e} rad, tool RMS "
+                    f"{result['tool_rms_mm']:.4f} mm (max {result['tool_max_mm']:.4f}), peak |tau|/limit "
+                    f"{np.max(result['peak_tau_nm'] / limit):.2f}, peak |Int e|/clamp "
+                    f"{np.max(result['peak_integral_rad_s'] / gains.integral_limit_rad_s):.3f}"
+                )
+                say(f"  {'':24s} {'':22s} per joint {np.array2string(result['joint_rms_per_joint_rad'], precision=2)}")
+
+    if not args.skip_cost:
+        say(f"\ntick cost: median of {args.tick_calls} calls (reference sampling not included)")
+        start = time.perf_counter()
+        table = DesiredTorqueTable(DesiredTorqueModel(nominal), reference, period_s)
+        say(f"  h_d table of the reference: {time.perf_counter() - start:.2f} s to build")
+        calibration = min(timeit.repeat(lambda: pin.rnea(nominal.model, nominal.data, centre, centre, centre), number=1000, repeat=5))
+        say(f"  (machine speed now: pin.rnea {1e3 * calibration:.2f} us)")
+        for name in args.laws:
+            law = build_law(name, gains, nominal, p, r)
+            cost = tick_cost_us(law, reference, period_s, nominal, args.tick_calls)
+            line = f"  {name:22s} {cost:7.1f} us"
+            if name.startswith("ct_hinf"):
+                line += f", with the h_d table {tick_cost_us(law, reference, period_s, nominal, args.tick_calls, table):7.1f} us"
+            say(line)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,182 @@
+"""Closed loop without ROS: the true plant (RK4, 10 sub-steps) under each law at 1 kHz with a zero-order hold.
+
+The reference is 3 s of smooth joint motion at the real task's joint speeds (0.7-1.2 rad/s
+peak), from rest to rest. ct_hinf runs with the gains of config/controller.yaml and, until the
+LMI certificate is used here, a P of our own: P = N_c W N_c with N_c = N^(q_0) and R = I, so that
+the robust gain (R^T R)^-1 N^^-1 P is W N_c at q_0 (W in rad/s, the decay rate of s per joint).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from fjrc_controller.gains import ControllerGains
+from fjrc_controller.l2_gain import disturbance, l2_gain_check
+from fjrc_controller.laws import CtHinfLaw, NominalDynamics, make_law
+from fjrc_controller.reference import SplineReference
+from fjrc_sim.config import ParameterReader, config_dir, load_parameter_files
+from fjrc_sim.plant import FlexibleJointPlant
+from fjrc_sim.robot import FlexibleJointRobot
+
+Q0 = np.array([0.0, 0.3, -0.3, 0.0, -1.2, 0.0])
+ROBUST_BANDWIDTH_RAD_PER_S = np.array([5.0, 20.0, 5.0, 20.0, 20.0, 40.0])  # W of the interim P
+CONTROL_PERIOD_S = 1e-3
+SUBSTEPS = 10
+SETTLE_S = 0.5  # errors are measured after this
+
+
+def smooth_reference() -> SplineReference:
+    """q_0 + a sin^4(pi t / T) out and back, plus a faster +-sin^4(2 pi t / T) on the reversed amplitudes."""
+    duration = 3.0
+    t = np.arange(0.0, duration + 1e-9, 0.05)
+    amplitude = np.array([0.5, -0.35, 0.35, 0.5, 0.3, 0.6])
+    fast = np.sin(2.0 * np.pi * t / duration)
+    positions = Q0 + amplitude * np.sin(np.pi * t / duration)[:, None] ** 4 + 0.3 * amplitude[::-1] * (
+        fast**4 * np.sign(fast)
+    )[:, None]
+    return SplineReference(t, positions)
+
+
+@dataclass
+class Run:
+    t: np.ndarray
+    e: np.ndarray  # (T, 6) link error q_d - q
+    q: np.ndarray
+    v: np.ndarray
+    s: np.ndarray | None
+    s_dot: np.ndarray | None  # q'' - a_r from the plant's exact acceleration under the applied torque
+    tau_ro: np.ndarray | None
+    diverged: bool
+
+    def rms_per_joint(self) -> np.ndarray:
+        if self.diverged:
+            return np.full(6, np.inf)
+        late = self.t >= SETTLE_S
+        return np.sqrt(np.mean(self.e[late] ** 2, axis=0))
+
+    def rms(self) -> float:
+        """RMS over time of the joint-error norm, rad."""
+        return float(np.sqrt(np.sum(self.rms_per_joint() ** 2)))
+
+
+def simulate(law, plant_robot: FlexibleJointRobot, reference: SplineReference, record_disturbance: bool = False) -> Run:
+    plant = FlexibleJointPlant.at_rest(plant_robot, reference.sample(0.0).q)
+    law.reset()
+    rows: dict[str, list] = {name: [] for name in ("t", "e", "q", "v", "s", "s_dot", "tau_ro")}
+    diverged = False
+    for k in range(int(round(reference.duration_s / CONTROL_PERIOD_S))):
+        t = k * CONTROL_PERIOD_S
+        state = plant.state
+        ref = reference.sample(t)
+        tau, internals = law.update(t, state.q, state.v, state.theta, state.theta_dot, ref, CONTROL_PERIOD_S)
+        if record_disturbance:
+            link_acceleration = plant.derivative(state.as_vector(), tau)[6:12]
+            rows["s"].append(internals["s"])
+            rows["s_dot"].append(link_acceleration - internals["a_r"])
+            rows["tau_ro"].append(internals["tau_ro"])
+        rows["t"].append(t)
+        rows["e"].append(ref.q - state.q)
+        rows["q"].append(state.q)
+        rows["v"].append(state.v)
+        plant.step(tau, CONTROL_PERIOD_S, SUBSTEPS)
+        if not plant.state.is_finite() or np.abs(plant.state.q - ref.q).max() > 1.0:
+            diverged = True
+            break
+    arrays = {name: np.array(values) if values else None for name, values in rows.items()}
+    return Run(diverged=diverged, **arrays)
+
+
+@pytest.fixture(scope="module")
+def gains() -> ControllerGains:
+    files = [config_dir() / "robot.yaml", config_dir() / "controller.yaml"]
+    return ControllerGains.from_parameters(ParameterReader(load_parameter_files(files, "fjrc_controller")))
+
+
+@pytest.fixture(scope="module")
+def nominal(robot_description) -> FlexibleJointRobot:
+    return FlexibleJointRobot.build(robot_description)
+
+
+@pytest.fixture(scope="module")
+def interim_certificate(nominal) -> tuple[np.ndarray, np.ndarray]:
+    n_c = nominal.mass_matrix(Q0) + np.diag(nominal.reflected_inertia_kg_m2)
+    return n_c @ np.diag(ROBUST_BANDWIDTH_RAD_PER_S) @ n_c, np.eye(6)
+
+
+@pytest.fixture(scope="module")
+def reference() -> SplineReference:
+    return smooth_reference()
+
+
+def ct_hinf(nominal, gains, interim_certificate) -> CtHinfLaw:
+    return CtHinfLaw(nominal, gains.ct_hinf, gains.integral_limit_rad_s, *interim_certificate)
+
+
+@pytest.fixture(scope="module")
+def uncertain_runs(robot_description, nominal, gains, interim_certificate, reference) -> dict[str, Run]:
+    """Every law on the plant with +30 % link inertia and -30 % joint stiffness."""
+    plant = FlexibleJointRobot.build(robot_description, link_inertia_scale=1.3, stiffness_scale=0.7)
+    laws = {"ct_hinf": ct_hinf(nominal, gains, interim_certificate)}
+    for name in ("ct_rigid", "pd_gravity", "singular_perturbation"):
+        laws[name] = make_law(gains.__class__(**{**gains.__dict__, "law": name}), nominal)
+    runs = {name: simulate(law, plant, reference, record_disturbance=name == "ct_hinf") for name, law in laws.items()}
+    for name, result in runs.items():
+        print(f"+30% inertia, -30% stiffness: {name:22s} RMS {result.rms():.3e} rad, per joint {result.rms_per_joint()}")
+    return runs
+
+
+def test_reference_moves_at_the_task_joint_speeds(reference):
+    speeds = np.array([reference.sample(t).qd for t in np.linspace(0.0, reference.duration_s, 301)])
+    assert 0.5 <= np.abs(speeds).max() <= 1.5
+
+
+def test_nominal_plant_is_tracked_to_1e4_rad(nominal, gains, interim_certificate, reference):
+    result = simulate(ct_hinf(nominal, gains, interim_certificate), nominal, reference)
+    print(f"nominal: ct_hinf RMS per joint {result.rms_per_joint()}")
+    assert not result.diverged
+    assert result.rms_per_joint().max() < 1e-4
+
+
+def test_with_heavier_links_and_softer_joints_ct_hinf_beats_rigid_computed_torque_and_pd(uncertain_runs):
+    ours = uncertain_runs["ct_hinf"]
+    assert not ours.diverged
+    assert ours.rms() < uncertain_runs["ct_rigid"].rms()
+    assert ours.rms() < uncertain_runs["pd_gravity"].rms()
+
+
+def test_l2_gain_claim_17_holds_on_the_uncertain_run(uncertain_runs, nominal, interim_certificate):
+    """(15) holds along the run for gamma = 5, H = 10 I (checked), so (17) must: ratio <= 1."""
+    p, r = interim_certificate
+    gamma, h = 5.0, 10.0 * np.eye(6)
+    run = uncertain_runs["ct_hinf"]
+    dynamics = NominalDynamics(nominal)
+    for q, v in zip(run.q[::25], run.v[::25]):
+        n_hat = dynamics.inertia(q)
+        b = np.linalg.inv(n_hat)
+        a = -b @ (dynamics.coriolis(q, v) + np.diag(dynamics.D))
+        hj = p @ a + a.T @ p + gamma**-2 * p @ b @ b.T @ p - p @ b @ np.linalg.inv(r.T @ r) @ b.T @ p + h.T @ h
+        assert np.linalg.eigvalsh(0.5 * (hj + hj.T))[-1] <= 0.0
+    w = disturbance(nominal, run.q, run.v, run.s, run.s_dot, run.tau_ro)
+    check = l2_gain_check(run.t, run.s, w, run.tau_ro, p, gamma, h, r)
+    print(f"L2 gain: ratio {check.ratio:.4f}, Int|z|^2 {check.z_energy:.3e}, Int|w|^2 {check.w_energy:.3e}")
+    assert check.w_energy > 0.0 and check.z_energy > 0.0
+    assert check.ratio <= 1.0
+
+
+def test_disturbance_vanishes_without_mismatch_and_with_the_law_on_the_reference(nominal):
+    """w = N^ s' + Cn^ s - tau_ro is zero when the nominal plant follows (11) with w = 0."""
+    rng = np.random.default_rng(5)
+    q = Q0 + 0.1 * rng.normal(size=(4, 6))
+    v = rng.normal(size=(4, 6))
+    s = 0.01 * rng.normal(size=(4, 6))
+    tau_ro = rng.normal(size=(4, 6))
+    dynamics = NominalDynamics(nominal)
+    # s' from (11) with w = 0: N^ s' = -Cn^ s + tau_ro
+    s_dot = np.array(
+        [np.linalg.solve(dynamics.inertia(qk), -(dynamics.coriolis(qk, vk) + np.diag(dynamics.D)) @ sk + tk)
+         for qk, vk, sk, tk in zip(q, v, s, tau_ro)]
+    )
+    np.testing.assert_allclose(disturbance(nominal, q, v, s, s_dot, tau_ro), 0.0, atol=1e-9)
