@@ -92,7 +92,11 @@ def plant_matrices(robot: FlexibleJointRobot, q: np.ndarray) -> tuple[np.ndarray
 def law_feedback(name: str, gains: ControllerGains, nominal: FlexibleJointRobot, q: np.ndarray, p, r):
     """dtau = Fx x + Fz z at rest on a still reference q (z = Int(e) after this tick's update)."""
     n = q.size
-    j, d, k = nominal.reflected_inertia_kg_m2, nominal.motor_damping_nm_s_per_rad, nominal.stiffness_nm_per_rad
+    j, d, k = (
+        nominal.reflected_inertia_kg_m2,
+        nominal.motor_damping_nm_s_per_rad,
+        nominal.stiffness_nm_per_rad,
+    )
     n_hat = nominal.mass_matrix(q) + np.diag(j)
     gravity_gradient = pin.computeGeneralizedGravityDerivatives(nominal.model, nominal.data, q)
     fq, fv, ft, ftd, fz = (np.zeros((n, n)) for _ in range(5))
@@ -153,7 +157,10 @@ def pole_summary(matrix: np.ndarray, period_s: float) -> tuple[float, float]:
 
 def gain_margin(plant, feedback, configurations, period_s: float) -> float:
     def stable(factor: float) -> bool:
-        return all(pole_summary(closed_loop(plant, feedback(q), q, period_s, factor), period_s)[0] < 1.0 for q in configurations)
+        return all(
+            pole_summary(closed_loop(plant, feedback(q), q, period_s, factor), period_s)[0] < 1.0
+            for q in configurations
+        )
 
     low, high = 1.0, 8.0
     if not stable(low):
@@ -171,12 +178,16 @@ def gain_margin(plant, feedback, configurations, period_s: float) -> float:
 
 def build_plant(description: RobotDescription, scenario: str) -> FlexibleJointRobot:
     inertia, stiffness, payload = SCENARIOS[scenario]
-    return FlexibleJointRobot.build(description, link_inertia_scale=inertia, stiffness_scale=stiffness, payload_mass_kg=payload)
+    return FlexibleJointRobot.build(
+        description, link_inertia_scale=inertia, stiffness_scale=stiffness, payload_mass_kg=payload
+    )
 
 
 def build_law(name: str, gains: ControllerGains, nominal: FlexibleJointRobot, p, r):
     if name == "ct_hinf":
-        return CtHinfLaw(nominal, replace(gains.ct_hinf, robust_term="certificate"), gains.integral_limit_rad_s, p, r)
+        return CtHinfLaw(
+            nominal, replace(gains.ct_hinf, robust_term="certificate"), gains.integral_limit_rad_s, p, r
+        )
     if name == "ct_hinf_scheduled":
         return CtHinfLaw(nominal, replace(gains.ct_hinf, robust_term="scheduled"), gains.integral_limit_rad_s)
     return make_law(replace(gains, law=name), nominal)
@@ -186,7 +197,7 @@ def simulate(law, plant_robot, reference: SplineReference, period_s: float, nomi
     plant = FlexibleJointPlant.at_rest(plant_robot, reference.sample(0.0).q)
     law.reset()
     errors, tool_errors, peak_tau, peak_integral = [], [], np.zeros(6), np.zeros(6)
-    for k in range(int(round(reference.duration_s / period_s))):
+    for k in range(round(reference.duration_s / period_s)):
         t = k * period_s
         s = plant.state
         ref = reference.sample(t)
@@ -212,7 +223,9 @@ def simulate(law, plant_robot, reference: SplineReference, period_s: float, nomi
     }
 
 
-def tick_cost_us(law, reference: SplineReference, period_s: float, nominal: FlexibleJointRobot, calls: int, table=None) -> float:
+def tick_cost_us(
+    law, reference: SplineReference, period_s: float, nominal: FlexibleJointRobot, calls: int, table=None
+) -> float:
     """Median time of one update; with ``table``, h_d comes from ``table.at`` (its time included)."""
     rng = np.random.default_rng(0)
     times = np.linspace(0.0, reference.duration_s, calls)
@@ -233,13 +246,22 @@ def tick_cost_us(law, reference: SplineReference, period_s: float, nominal: Flex
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--laws", nargs="+", default=list(LAWS), choices=LAWS)
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=list(SCENARIOS))
-    parser.add_argument("--sim-scenarios", nargs="+", default=["nominal", "inertia+30,stiffness-30", "payload0"], choices=list(SCENARIOS))
+    parser.add_argument(
+        "--sim-scenarios",
+        nargs="+",
+        default=["nominal", "inertia+30,stiffness-30", "payload0"],
+        choices=list(SCENARIOS),
+    )
     parser.add_argument("--robust-bandwidth", nargs=6, type=float, default=[5.0, 20.0, 5.0, 20.0, 20.0, 40.0])
     parser.add_argument("--certificate", help="LMI certificate (.npz) for ct_hinf instead of the interim P")
-    parser.add_argument("--configurations", type=int, default=8, help="points along the reference for the margins")
+    parser.add_argument(
+        "--configurations", type=int, default=8, help="points along the reference for the margins"
+    )
     parser.add_argument("--tick-calls", type=int, default=2000)
     parser.add_argument("--skip-margins", action="store_true")
     parser.add_argument("--skip-sims", action="store_true")
@@ -266,22 +288,37 @@ def main() -> int:
     else:
         n_c = nominal.mass_matrix(centre) + np.diag(nominal.reflected_inertia_kg_m2)
         p, r = n_c @ np.diag(args.robust_bandwidth) @ n_c, np.eye(6)
-        say(f"ct_hinf: interim P = N_c W N_c, R = I, W = {args.robust_bandwidth} rad/s, N_c at {np.round(centre, 3)}")
-    say(f"reference: {reference.duration_s:.2f} s, peak joint speed {np.round(planned.peak_joint_speed_rad_per_s, 3)} rad/s")
+        say(
+            f"ct_hinf: interim P = N_c W N_c, R = I, W = {args.robust_bandwidth} rad/s, N_c at {np.round(centre, 3)}"
+        )
+    say(
+        f"reference: {reference.duration_s:.2f} s, peak joint speed {np.round(planned.peak_joint_speed_rad_per_s, 3)} rad/s"
+    )
 
     if not args.skip_margins:
-        configurations = [reference.sample(t).q for t in np.linspace(0.0, reference.duration_s, args.configurations)]
+        configurations = [
+            reference.sample(t).q for t in np.linspace(0.0, reference.duration_s, args.configurations)
+        ]
         say(f"\nmargins: smallest damping ratio / spectral radius over {len(configurations)} configurations")
         for name in args.laws:
+
             def feedback(q, name=name):
                 return law_feedback(name, gains, nominal, q, p, r)
 
             line = []
             for scenario in args.scenarios:
                 plant = build_plant(description, scenario)
-                worst = [pole_summary(closed_loop(plant, feedback(q), q, period_s), period_s) for q in configurations]
+                worst = [
+                    pole_summary(closed_loop(plant, feedback(q), q, period_s), period_s)
+                    for q in configurations
+                ]
                 line.append(f"{scenario} {min(w[1] for w in worst):.3f}/{max(w[0] for w in worst):.4f}")
-            margin = gain_margin(build_plant(description, "nominal"), feedback, configurations[:: max(1, len(configurations) // 4)], period_s)
+            margin = gain_margin(
+                build_plant(description, "nominal"),
+                feedback,
+                configurations[:: max(1, len(configurations) // 4)],
+                period_s,
+            )
             say(f"  {name:22s} gain margin (nominal) {margin:.2f}; " + "; ".join(line))
 
     if not args.skip_sims:
@@ -300,14 +337,20 @@ def main() -> int:
                     f"{np.max(result['peak_tau_nm'] / limit):.2f}, peak |Int e|/clamp "
                     f"{np.max(result['peak_integral_rad_s'] / gains.integral_limit_rad_s):.3f}"
                 )
-                say(f"  {'':24s} {'':22s} per joint {np.array2string(result['joint_rms_per_joint_rad'], precision=2)}")
+                say(
+                    f"  {'':24s} {'':22s} per joint {np.array2string(result['joint_rms_per_joint_rad'], precision=2)}"
+                )
 
     if not args.skip_cost:
         say(f"\ntick cost: median of {args.tick_calls} calls (reference sampling not included)")
         start = time.perf_counter()
         table = DesiredTorqueTable(DesiredTorqueModel(nominal), reference, period_s)
         say(f"  h_d table of the reference: {time.perf_counter() - start:.2f} s to build")
-        calibration = min(timeit.repeat(lambda: pin.rnea(nominal.model, nominal.data, centre, centre, centre), number=1000, repeat=5))
+        calibration = min(
+            timeit.repeat(
+                lambda: pin.rnea(nominal.model, nominal.data, centre, centre, centre), number=1000, repeat=5
+            )
+        )
         say(f"  (machine speed now: pin.rnea {1e3 * calibration:.2f} us)")
         for name in args.laws:
             law = build_law(name, gains, nominal, p, r)

@@ -34,9 +34,11 @@ def smooth_reference() -> SplineReference:
     t = np.arange(0.0, duration + 1e-9, 0.05)
     amplitude = np.array([0.5, -0.35, 0.35, 0.5, 0.3, 0.6])
     fast = np.sin(2.0 * np.pi * t / duration)
-    positions = Q0 + amplitude * np.sin(np.pi * t / duration)[:, None] ** 4 + 0.3 * amplitude[::-1] * (
-        fast**4 * np.sign(fast)
-    )[:, None]
+    positions = (
+        Q0
+        + amplitude * np.sin(np.pi * t / duration)[:, None] ** 4
+        + 0.3 * amplitude[::-1] * (fast**4 * np.sign(fast))[:, None]
+    )
     return SplineReference(t, positions)
 
 
@@ -62,12 +64,14 @@ class Run:
         return float(np.sqrt(np.sum(self.rms_per_joint() ** 2)))
 
 
-def simulate(law, plant_robot: FlexibleJointRobot, reference: SplineReference, record_disturbance: bool = False) -> Run:
+def simulate(
+    law, plant_robot: FlexibleJointRobot, reference: SplineReference, record_disturbance: bool = False
+) -> Run:
     plant = FlexibleJointPlant.at_rest(plant_robot, reference.sample(0.0).q)
     law.reset()
     rows: dict[str, list] = {name: [] for name in ("t", "e", "q", "v", "s", "s_dot", "tau_ro")}
     diverged = False
-    for k in range(int(round(reference.duration_s / CONTROL_PERIOD_S))):
+    for k in range(round(reference.duration_s / CONTROL_PERIOD_S)):
         t = k * CONTROL_PERIOD_S
         state = plant.state
         ref = reference.sample(t)
@@ -122,9 +126,14 @@ def uncertain_runs(robot_description, nominal, gains, interim_certificate, refer
     laws = {"ct_hinf": ct_hinf(nominal, gains, interim_certificate)}
     for name in ("ct_rigid", "pd_gravity", "singular_perturbation"):
         laws[name] = make_law(gains.__class__(**{**gains.__dict__, "law": name}), nominal)
-    runs = {name: simulate(law, plant, reference, record_disturbance=name == "ct_hinf") for name, law in laws.items()}
+    runs = {
+        name: simulate(law, plant, reference, record_disturbance=name == "ct_hinf")
+        for name, law in laws.items()
+    }
     for name, result in runs.items():
-        print(f"+30% inertia, -30% stiffness: {name:22s} RMS {result.rms():.3e} rad, per joint {result.rms_per_joint()}")
+        print(
+            f"+30% inertia, -30% stiffness: {name:22s} RMS {result.rms():.3e} rad, per joint {result.rms_per_joint()}"
+        )
     return runs
 
 
@@ -157,7 +166,9 @@ def test_l2_gain_claim_17_holds_on_the_uncertain_run(uncertain_runs, nominal, in
         n_hat = dynamics.inertia(q)
         b = np.linalg.inv(n_hat)
         a = -b @ (dynamics.coriolis(q, v) + np.diag(dynamics.D))
-        hj = p @ a + a.T @ p + gamma**-2 * p @ b @ b.T @ p - p @ b @ np.linalg.inv(r.T @ r) @ b.T @ p + h.T @ h
+        hj = (
+            p @ a + a.T @ p + gamma**-2 * p @ b @ b.T @ p - p @ b @ np.linalg.inv(r.T @ r) @ b.T @ p + h.T @ h
+        )
         assert np.linalg.eigvalsh(0.5 * (hj + hj.T))[-1] <= 0.0
     w = disturbance(nominal, run.q, run.v, run.s, run.s_dot, run.tau_ro)
     check = l2_gain_check(run.t, run.s, w, run.tau_ro, p, gamma, h, r)
@@ -176,7 +187,11 @@ def test_disturbance_vanishes_without_mismatch_and_with_the_law_on_the_reference
     dynamics = NominalDynamics(nominal)
     # s' from (11) with w = 0: N^ s' = -Cn^ s + tau_ro
     s_dot = np.array(
-        [np.linalg.solve(dynamics.inertia(qk), -(dynamics.coriolis(qk, vk) + np.diag(dynamics.D)) @ sk + tk)
-         for qk, vk, sk, tk in zip(q, v, s, tau_ro)]
+        [
+            np.linalg.solve(
+                dynamics.inertia(qk), -(dynamics.coriolis(qk, vk) + np.diag(dynamics.D)) @ sk + tk
+            )
+            for qk, vk, sk, tk in zip(q, v, s, tau_ro)
+        ]
     )
     np.testing.assert_allclose(disturbance(nominal, q, v, s, s_dot, tau_ro), 0.0, atol=1e-9)

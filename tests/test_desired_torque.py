@@ -58,7 +58,9 @@ def test_h_d_is_the_nominal_inverse_dynamics_of_the_reference(model, pinocchio_m
     for t in TIMES:
         ref = reference.sample(t)
         expected = pin.rnea(pm, pd, ref.q, ref.qd, ref.qdd)
-        np.testing.assert_allclose(model.evaluate(ref).h, expected, rtol=0, atol=1e-9 * np.abs(expected).max())
+        np.testing.assert_allclose(
+            model.evaluate(ref).h, expected, rtol=0, atol=1e-9 * np.abs(expected).max()
+        )
 
 
 def test_h_d_dot_matches_pinocchio_rnea_derivatives(model, pinocchio_model, reference):
@@ -67,7 +69,9 @@ def test_h_d_dot_matches_pinocchio_rnea_derivatives(model, pinocchio_model, refe
         ref = reference.sample(t)
         dtau_dq, dtau_dv, mass = pin.computeRNEADerivatives(pm, pd, ref.q, ref.qd, ref.qdd)
         expected = dtau_dq @ ref.qd + dtau_dv @ ref.qdd + mass @ ref.q3
-        np.testing.assert_allclose(model.evaluate(ref).h_dot, expected, rtol=0, atol=1e-9 * np.abs(expected).max())
+        np.testing.assert_allclose(
+            model.evaluate(ref).h_dot, expected, rtol=0, atol=1e-9 * np.abs(expected).max()
+        )
 
 
 @pytest.mark.parametrize("order", [1, 2])
@@ -85,11 +89,15 @@ def test_derivatives_match_central_differences_along_the_reference(model, refere
 
 def test_a_batch_equals_sample_by_sample(model, reference):
     samples = [reference.sample(t) for t in TIMES]
-    batch = model.evaluate_batch(*(np.array([getattr(s, f) for s in samples]) for f in ("q", "qd", "qdd", "q3", "q4")))
+    batch = model.evaluate_batch(
+        *(np.array([getattr(s, f) for s in samples]) for f in ("q", "qd", "qdd", "q3", "q4"))
+    )
     for k, sample in enumerate(samples):
         single = model.evaluate(sample)
         for field in ("h", "h_dot", "h_ddot"):
-            np.testing.assert_allclose(getattr(batch, field)[k], getattr(single, field), rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(
+                getattr(batch, field)[k], getattr(single, field), rtol=1e-12, atol=1e-9
+            )
 
 
 def test_at_rest_h_d_is_gravity_and_its_derivatives_vanish(model, pinocchio_model):

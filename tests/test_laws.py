@@ -27,7 +27,9 @@ DT = 1e-3
 
 
 def controller_parameters() -> dict:
-    return load_parameter_files([config_dir() / "robot.yaml", config_dir() / "controller.yaml"], "fjrc_controller")
+    return load_parameter_files(
+        [config_dir() / "robot.yaml", config_dir() / "controller.yaml"], "fjrc_controller"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +48,9 @@ def some_p(nominal_robot) -> tuple[np.ndarray, np.ndarray]:
 @pytest.fixture()
 def reference_sample() -> ReferenceSample:
     t = np.linspace(0.0, 1.0, 11)
-    reference = SplineReference(t, Q0 + 0.3 * np.sin(np.pi * t)[:, None] ** 2 * np.array([1, -1, 1, 1, -1, 1]))
+    reference = SplineReference(
+        t, Q0 + 0.3 * np.sin(np.pi * t)[:, None] ** 2 * np.array([1, -1, 1, 1, -1, 1])
+    )
     return reference.sample(0.37)
 
 
@@ -58,7 +62,11 @@ def state_on(ref: ReferenceSample, nominal, desired) -> tuple[np.ndarray, ...]:
 
 def nominal_flexible_inverse_dynamics(ref: ReferenceSample, nominal, desired) -> np.ndarray:
     """tau = J theta_d'' + D theta_d' + h_d with theta_d = q_d + K^-1 h_d: (2) on the reference."""
-    j, d, k = nominal.reflected_inertia_kg_m2, nominal.motor_damping_nm_s_per_rad, nominal.stiffness_nm_per_rad
+    j, d, k = (
+        nominal.reflected_inertia_kg_m2,
+        nominal.motor_damping_nm_s_per_rad,
+        nominal.stiffness_nm_per_rad,
+    )
     return j * (ref.qdd + desired.h_ddot / k) + d * (ref.qd + desired.h_dot / k) + desired.h
 
 
@@ -67,7 +75,9 @@ def test_on_the_reference_ct_hinf_is_the_exact_inverse_dynamics_of_the_flexible_
 ):
     law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)
     desired = DesiredTorqueModel(nominal_robot).evaluate(reference_sample)
-    tau, internals = law.update(0.0, *state_on(reference_sample, nominal_robot, desired), reference_sample, DT)
+    tau, internals = law.update(
+        0.0, *state_on(reference_sample, nominal_robot, desired), reference_sample, DT
+    )
     expected = nominal_flexible_inverse_dynamics(reference_sample, nominal_robot, desired)
     np.testing.assert_allclose(tau, expected, rtol=1e-10, atol=1e-8)
     for name in ("e", "s", "e_r", "e_r_dot", "tau_ro"):
@@ -88,7 +98,9 @@ def test_ct_hinf_robust_term_is_equation_16(nominal_robot, gains, some_p, refere
     np.testing.assert_allclose(tau, internals["tau_ct"] + internals["tau_ro"])
 
 
-def test_ct_hinf_feeds_the_elastic_torque_error_through_k_inverse_j_and_d(nominal_robot, gains, some_p, reference_sample):
+def test_ct_hinf_feeds_the_elastic_torque_error_through_k_inverse_j_and_d(
+    nominal_robot, gains, some_p, reference_sample
+):
     """Shifting theta and theta' by d changes e_r and e_r' by -K^ d, so tau_ct by -(J^ Kd + D^ Kp) d."""
     law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)
     desired = DesiredTorqueModel(nominal_robot).evaluate(reference_sample)
@@ -113,10 +125,14 @@ def test_ct_rigid_on_the_reference_is_the_rigid_inverse_dynamics(nominal_robot, 
     np.testing.assert_allclose(internals["tau_ro"], 0.0, atol=1e-12)
 
 
-def test_singular_perturbation_adds_fast_damping_on_the_deflection_rate(nominal_robot, gains, reference_sample):
+def test_singular_perturbation_adds_fast_damping_on_the_deflection_rate(
+    nominal_robot, gains, reference_sample
+):
     ref = reference_sample
     rigid = CtRigidLaw(nominal_robot, gains.singular_perturbation.rigid, gains.integral_limit_rad_s)
-    composite = SingularPerturbationLaw(nominal_robot, gains.singular_perturbation, gains.integral_limit_rad_s)
+    composite = SingularPerturbationLaw(
+        nominal_robot, gains.singular_perturbation, gains.integral_limit_rad_s
+    )
     theta_dot = ref.qd + np.array([0.01, -0.01, 0.02, 0.0, 0.01, -0.03])
     tau_rigid, _ = rigid.update(0.0, ref.q, ref.qd, ref.q, theta_dot, ref, DT)
     tau, internals = composite.update(0.0, ref.q, ref.qd, ref.q, theta_dot, ref, DT)
@@ -131,7 +147,7 @@ def test_pd_gravity_holds_the_arm_with_springs_wound_by_gravity(nominal_robot, g
     law = PdGravityLaw(nominal_robot, gains.pd_gravity)
     gravity = nominal_robot.gravity(Q0)
     theta = Q0 + gravity / nominal_robot.stiffness_nm_per_rad
-    tau, internals = law.update(0.0, Q0, zero, theta, zero, ref, DT)
+    tau, _ = law.update(0.0, Q0, zero, theta, zero, ref, DT)
     np.testing.assert_allclose(tau, gravity, atol=1e-9)  # J theta'' + D theta' + h = tau with h = G: at rest
     tau_pulled, _ = law.update(0.0, Q0, zero, theta - 1e-3, zero, ref, DT)
     np.testing.assert_allclose(tau_pulled - gravity, gains.pd_gravity.stiffness_nm_per_rad * 1e-3, rtol=1e-9)
@@ -142,7 +158,9 @@ def test_integral_is_clamped_unwinds_at_once_and_resets():
     for _ in range(1000):  # 1 s of a 0.1 rad error would give 0.1 rad s unclamped
         value = integral.update(np.array([0.1, -0.1]), DT)
     np.testing.assert_allclose(value, [0.01, -0.02])
-    value = integral.update(np.array([-0.1, 0.1]), DT)  # the error changes sign: it moves off the clamp at once
+    value = integral.update(
+        np.array([-0.1, 0.1]), DT
+    )  # the error changes sign: it moves off the clamp at once
     np.testing.assert_allclose(value, [0.01 - 1e-4, -0.02 + 1e-4])
     integral.reset()
     np.testing.assert_array_equal(integral.value, 0.0)
@@ -168,7 +186,11 @@ def test_reset_restarts_the_link_error_integral(nominal_robot, gains, reference_
         ("ct_hinf.lambda1_per_s", [30.0, 30.0, 30.0, -1.0, 30.0, 30.0], "ct_hinf.lambda1_per_s.*> 0"),
         ("ct_hinf.elastic_kd_per_s", "fast", "elastic_kd_per_s.*list of numbers"),
         ("pd_gravity.stiffness_nm_per_rad", 0.0, "pd_gravity.stiffness_nm_per_rad.*> 0"),
-        ("singular_perturbation.fast_damping_nm_s_per_rad", [1.0] * 7, "fast_damping_nm_s_per_rad.*6 entries"),
+        (
+            "singular_perturbation.fast_damping_nm_s_per_rad",
+            [1.0] * 7,
+            "fast_damping_nm_s_per_rad.*6 entries",
+        ),
     ],
 )
 def test_bad_gains_stop_start_up_naming_the_key(key, value, match):
@@ -225,7 +247,9 @@ def test_ct_hinf_with_a_tabulated_h_d_gives_the_same_torque(nominal_robot, gains
     from fjrc_controller.desired_torque import DesiredTorqueTable
 
     t = np.linspace(0.0, 1.0, 11)
-    reference = SplineReference(t, Q0 + 0.3 * np.sin(np.pi * t)[:, None] ** 2 * np.array([1, -1, 1, 1, -1, 1]))
+    reference = SplineReference(
+        t, Q0 + 0.3 * np.sin(np.pi * t)[:, None] ** 2 * np.array([1, -1, 1, 1, -1, 1])
+    )
     model = DesiredTorqueModel(nominal_robot)
     table = DesiredTorqueTable(model, reference, step_s=1e-3)
     exact_law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)

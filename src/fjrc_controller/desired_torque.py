@@ -29,9 +29,8 @@ both nodes) in between.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -97,7 +96,9 @@ class DesiredTorqueModel:
         model = robot.model
         n = model.nv
         if model.nq != n or list(model.parents)[1:] != list(range(n)):
-            raise ValueError("DesiredTorqueModel needs a serial chain of 1-DoF joints (joint b's parent is b-1)")
+            raise ValueError(
+                "DesiredTorqueModel needs a serial chain of 1-DoF joints (joint b's parent is b-1)"
+            )
         for joint_id in range(1, model.njoints):
             if not model.joints[joint_id].shortname().startswith("JointModelR"):
                 raise ValueError(f"joint {model.names[joint_id]} is not revolute")
@@ -142,12 +143,18 @@ class DesiredTorqueModel:
         velocity = lower @ (s0 * rates[0])
         s1[:] = _bilinear(velocity, s0, _MOTION_CROSS)
         acceleration = lower @ (s0 * rates[1] + s1 * rates[0])
-        s2[:] = _bilinear(np.concatenate((acceleration, velocity), -2), np.concatenate((s0, s1), -2), _MOTION_CROSS).reshape(
-            samples, 2, n, 6
-        ).sum(1)
+        s2[:] = (
+            _bilinear(
+                np.concatenate((acceleration, velocity), -2), np.concatenate((s0, s1), -2), _MOTION_CROSS
+            )
+            .reshape(samples, 2, n, 6)
+            .sum(1)
+        )
         jerk = lower @ (s0 * rates[2] + 2.0 * s1 * rates[1] + s2 * rates[0])
         crossed = _bilinear(
-            np.concatenate((jerk, 2.0 * acceleration, velocity), -2), np.concatenate((s0, s1, s2), -2), _MOTION_CROSS
+            np.concatenate((jerk, 2.0 * acceleration, velocity), -2),
+            np.concatenate((s0, s1, s2), -2),
+            _MOTION_CROSS,
         )
         s3[:] = crossed.reshape(samples, 3, n, 6).sum(1)
         snap = lower @ (s0 * rates[3] + 3.0 * s1 * rates[2] + 3.0 * s2 * rates[1] + s3 * rates[0])
@@ -157,8 +164,15 @@ class DesiredTorqueModel:
         cross_a = (acceleration @ _MOTION_CROSS_MATRIX).reshape(samples, n, 6, 6)
         cross_v_t = np.swapaxes(cross_v, -1, -2)
         inertia_1 = -cross_v_t @ inertia - inertia @ cross_v
-        inertia_2 = -np.swapaxes(cross_a, -1, -2) @ inertia - inertia @ cross_a - cross_v_t @ inertia_1 - inertia_1 @ cross_v
-        vectors = np.stack((acceleration + self._gravity_acceleration, velocity, acceleration, jerk, snap), -1)
+        inertia_2 = (
+            -np.swapaxes(cross_a, -1, -2) @ inertia
+            - inertia @ cross_a
+            - cross_v_t @ inertia_1
+            - inertia_1 @ cross_v
+        )
+        vectors = np.stack(
+            (acceleration + self._gravity_acceleration, velocity, acceleration, jerk, snap), -1
+        )
         i0 = inertia @ vectors  # columns: I(a + a0), I v, I a, I j, I s
         i1 = inertia_1 @ vectors[..., :4]
         i2 = inertia_2 @ vectors[..., :2]
@@ -173,7 +187,9 @@ class DesiredTorqueModel:
         force = np.empty((samples, n, 3, 6))
         force[:, :, 0] = i0[..., 0] + crossed[:, 0]
         force[:, :, 1] = i1[..., 0] + i0[..., 3] + crossed[:, 1] + crossed[:, 2]
-        force[:, :, 2] = i2[..., 0] + 2.0 * i1[..., 3] + i0[..., 4] + crossed[:, 3] + 2.0 * crossed[:, 4] + crossed[:, 5]
+        force[:, :, 2] = (
+            i2[..., 0] + 2.0 * i1[..., 3] + i0[..., 4] + crossed[:, 3] + 2.0 * crossed[:, 4] + crossed[:, 5]
+        )
         subtree = (self._upper @ force.reshape(samples, n, 18)).reshape(samples, n, 3, 6)
         # projections[k, t, i, m] = S_i^(k) . F_i^(m)
         projections = (axes[:3, :, :, None, :] * subtree[None]).sum(-1)
@@ -206,7 +222,9 @@ class DesiredTorqueTable:
     holds the reference still there.
     """
 
-    def __init__(self, model: DesiredTorqueModel, reference: SplineReference, step_s: float, chunk: int = 500) -> None:
+    def __init__(
+        self, model: DesiredTorqueModel, reference: SplineReference, step_s: float, chunk: int = 500
+    ) -> None:
         if step_s <= 0.0:
             raise ValueError(f"step must be > 0 s, got {step_s}")
         self.duration_s = reference.duration_s
@@ -220,7 +238,9 @@ class DesiredTorqueTable:
             nodes.append(np.stack((batch.h, batch.h_dot, batch.h_ddot), axis=1))
         nodes = np.concatenate(nodes)  # (nodes, 3, 6): h, h', h''
         widths = np.diff(times)
-        scale = np.stack((np.ones_like(widths), widths, widths**2), axis=1)[:, :, None]  # time -> u derivatives
+        scale = np.stack((np.ones_like(widths), widths, widths**2), axis=1)[
+            :, :, None
+        ]  # time -> u derivatives
         ends = np.concatenate((nodes[:-1] * scale, nodes[1:] * scale), axis=1)  # (intervals, 6, joints)
         self._coefficients = _HERMITE @ ends  # (intervals, 6 powers of u, joints)
         self._starts = times[:-1]

@@ -26,7 +26,7 @@ class LinkErrorGains:
     lambda2_per_s2: np.ndarray
 
     @classmethod
-    def from_parameters(cls, read: ParameterReader, prefix: str) -> "LinkErrorGains":
+    def from_parameters(cls, read: ParameterReader, prefix: str) -> LinkErrorGains:
         return cls(
             lambda1_per_s=read.vector(f"{prefix}.lambda1_per_s", N_JOINTS, positive=True),
             lambda2_per_s2=read.vector(f"{prefix}.lambda2_per_s2", N_JOINTS, positive=True),
@@ -50,7 +50,7 @@ class CtHinfGains:
     scheduled_bandwidth_rad_per_s: np.ndarray
 
     @classmethod
-    def from_parameters(cls, read: ParameterReader, prefix: str = "ct_hinf") -> "CtHinfGains":
+    def from_parameters(cls, read: ParameterReader, prefix: str = "ct_hinf") -> CtHinfGains:
         return cls(
             link=LinkErrorGains.from_parameters(read, prefix),
             elastic_kp_per_s=read.vector(f"{prefix}.elastic_kp_per_s", N_JOINTS, positive=True),
@@ -70,7 +70,7 @@ class RigidGains:
     s_gain_nm_s_per_rad: np.ndarray
 
     @classmethod
-    def from_parameters(cls, read: ParameterReader, prefix: str = "ct_rigid") -> "RigidGains":
+    def from_parameters(cls, read: ParameterReader, prefix: str = "ct_rigid") -> RigidGains:
         return cls(
             link=LinkErrorGains.from_parameters(read, prefix),
             s_gain_nm_s_per_rad=read.vector(f"{prefix}.s_gain_nm_s_per_rad", N_JOINTS, positive=True),
@@ -85,10 +85,14 @@ class SingularPerturbationGains:
     fast_damping_nm_s_per_rad: np.ndarray
 
     @classmethod
-    def from_parameters(cls, read: ParameterReader, prefix: str = "singular_perturbation") -> "SingularPerturbationGains":
+    def from_parameters(
+        cls, read: ParameterReader, prefix: str = "singular_perturbation"
+    ) -> SingularPerturbationGains:
         return cls(
             rigid=RigidGains.from_parameters(read, prefix),
-            fast_damping_nm_s_per_rad=read.vector(f"{prefix}.fast_damping_nm_s_per_rad", N_JOINTS, positive=True),
+            fast_damping_nm_s_per_rad=read.vector(
+                f"{prefix}.fast_damping_nm_s_per_rad", N_JOINTS, positive=True
+            ),
         )
 
 
@@ -100,7 +104,7 @@ class PdGravityGains:
     damping_nm_s_per_rad: np.ndarray
 
     @classmethod
-    def from_parameters(cls, read: ParameterReader, prefix: str = "pd_gravity") -> "PdGravityGains":
+    def from_parameters(cls, read: ParameterReader, prefix: str = "pd_gravity") -> PdGravityGains:
         return cls(
             stiffness_nm_per_rad=read.vector(f"{prefix}.stiffness_nm_per_rad", N_JOINTS, positive=True),
             damping_nm_s_per_rad=read.vector(f"{prefix}.damping_nm_s_per_rad", N_JOINTS, positive=True),
@@ -119,7 +123,7 @@ class ControllerGains:
     singular_perturbation: SingularPerturbationGains
 
     @classmethod
-    def from_parameters(cls, read: ParameterReader) -> "ControllerGains":
+    def from_parameters(cls, read: ParameterReader) -> ControllerGains:
         return cls(
             law=read.string("law", choices=LAW_NAMES),
             integral_limit_rad_s=read.vector("integral_limit_rad_s", N_JOINTS, positive=True),

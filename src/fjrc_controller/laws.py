@@ -160,10 +160,16 @@ class CtHinfLaw:
         self._bandwidth = gains.scheduled_bandwidth_rad_per_s if gains.robust_term == "scheduled" else None
         if self._bandwidth is None:
             if p_matrix is None or r_matrix is None:
-                raise ValueError("ct_hinf with robust_term 'certificate' needs P and R (from the LMI certificate)")
+                raise ValueError(
+                    "ct_hinf with robust_term 'certificate' needs P and R (from the LMI certificate)"
+                )
             p_matrix = np.asarray(p_matrix, dtype=float)
             r_matrix = np.asarray(r_matrix, dtype=float)
-            if p_matrix.shape != (n, n) or not np.allclose(p_matrix, p_matrix.T) or np.linalg.eigvalsh(p_matrix)[0] <= 0:
+            if (
+                p_matrix.shape != (n, n)
+                or not np.allclose(p_matrix, p_matrix.T)
+                or np.linalg.eigvalsh(p_matrix)[0] <= 0
+            ):
                 raise ValueError(f"P must be a symmetric positive definite {n}x{n} matrix")
             if r_matrix.shape != (n, n) or np.linalg.matrix_rank(r_matrix) < n:
                 raise ValueError(f"R must be an invertible {n}x{n} matrix (R^T R > 0)")
@@ -221,7 +227,9 @@ class CtRigidLaw:
 
     name = "ct_rigid"
 
-    def __init__(self, nominal: FlexibleJointRobot, gains: RigidGains, integral_limit_rad_s: np.ndarray) -> None:
+    def __init__(
+        self, nominal: FlexibleJointRobot, gains: RigidGains, integral_limit_rad_s: np.ndarray
+    ) -> None:
         self._dynamics = NominalDynamics(nominal)
         self._link = LinkError(gains.link, integral_limit_rad_s)
         self._ks = gains.s_gain_nm_s_per_rad
@@ -229,11 +237,16 @@ class CtRigidLaw:
     def reset(self) -> None:
         self._link.integral.reset()
 
-    def rigid_torque(self, q: np.ndarray, v: np.ndarray, ref: ReferenceSample, dt: float) -> tuple[np.ndarray, Internals]:
+    def rigid_torque(
+        self, q: np.ndarray, v: np.ndarray, ref: ReferenceSample, dt: float
+    ) -> tuple[np.ndarray, Internals]:
         dyn = self._dynamics
         signals = self._link.update(q, v, ref, dt)
         tau_ct = (
-            dyn.inertia(q) @ signals["a_r"] + dyn.coriolis(q, v) @ signals["v_r"] + dyn.D * signals["v_r"] + dyn.gravity(q)
+            dyn.inertia(q) @ signals["a_r"]
+            + dyn.coriolis(q, v) @ signals["v_r"]
+            + dyn.D * signals["v_r"]
+            + dyn.gravity(q)
         )
         tau_ro = -self._ks * signals["s"]
         signals.update(tau_ct=tau_ct, tau_ro=tau_ro)
@@ -311,7 +324,12 @@ class PdGravityLaw:
         gravity = self._dynamics.gravity(ref.q)
         theta_d = ref.q + gravity / self._dynamics.K
         tau_pd = self._kp * (theta_d - theta) + self._kd * (ref.qd - theta_dot)
-        signals = {"e": ref.q - q, "e_dot": ref.qd - v, "theta_error": theta_d - theta, "tau_ct": gravity + tau_pd}
+        signals = {
+            "e": ref.q - q,
+            "e_dot": ref.qd - v,
+            "theta_error": theta_d - theta,
+            "tau_ct": gravity + tau_pd,
+        }
         return gravity + tau_pd, signals
 
 
