@@ -5,6 +5,8 @@
 # payload 0 kg; then the nonlinear plant); its output is the record of the margins.
 fjrc_controller:
   ros__parameters:
+    # sim time from the simulator's /clock: the watchdog compares state stamps with it
+    use_sim_time: true
     law: ct_hinf              # ct_hinf | ct_rigid | pd_gravity | singular_perturbation
     control_period_s: 0.001
     publish_internals: true
