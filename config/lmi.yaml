@@ -47,8 +47,11 @@
         q_margin: 1.0e-3          # paper: Q~ >= q_margin I
         shape_ratio_min: 0.5      # shaped: 0.5 I <= Q~ <= I: gain between 1 and 2 x omega N_c
         # Robust gain (R^T R)^-1 N^-1 P = omega N at the centre of the region (s decays at
-        # omega rad/s on every axis); the scaling of the problem in both methods.
-        robust_bandwidth_rad_per_s: 30.0
+        # omega rad/s on each axis); the scaling of the problem in both methods. Per axis:
+        # what the tuned gains of config/controller.yaml need (scripts/tune_gains.py: a
+        # uniform 10 rad/s loses stability with payload 0 kg, the constant P's gain swings
+        # with q); certified at gamma 1.75 (uniform 30 rad/s: gamma 1.24).
+        robust_bandwidth_rad_per_s: [5.0, 20.0, 5.0, 20.0, 20.0, 40.0]
       check:
         samples: 10000       # random (q, inertia scale), each at every velocity-box corner
         seed: 1
