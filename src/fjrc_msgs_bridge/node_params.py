@@ -13,13 +13,15 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import rclpy
 import yaml
-from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.context import Context
+from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.task import Future
 
 from fjrc_sim.config import ParameterError, config_dir
 
@@ -32,10 +34,63 @@ class NodeStop(Exception):
         self.exit_code = exit_code
 
 
+class _EventsLoop:
+    """rclpy's EventsExecutor, spun in slices so that it idles, fires its timers and stops.
+
+    In rclpy 7.1.6 its own ``spin()`` (and ``spin_until_future_complete`` without a timeout)
+    busy-loops at 100 % of a core, never fires a timer and ignores SIGINT and SIGTERM (measured);
+    ``spin_until_future_complete`` with a timeout does neither. :meth:`spin` repeats that on a
+    future that never completes until the context shuts down; a signal raises at once (Python's
+    handler runs in the first callback or when the slice returns), an exception raised in a
+    callback (``NodeStop``) ends :meth:`spin` and reaches the caller after the executor has
+    logged it.
+    """
+
+    SLICE_S = 0.1  # longest wait for a shutdown that comes without a callback
+
+    def __init__(self, context: Context | None) -> None:
+        self.context = context if context is not None else rclpy.get_default_context()
+        self._executor = EventsExecutor(context=self.context)
+        self._never = Future()
+
+    def add_node(self, node: Node) -> bool:
+        return self._executor.add_node(node)
+
+    def remove_node(self, node: Node) -> None:
+        self._executor.remove_node(node)
+
+    def get_nodes(self) -> list[Node]:
+        return self._executor.get_nodes()
+
+    def spin(self) -> None:
+        while self.context.ok():
+            self._executor.spin_until_future_complete(self._never, timeout_sec=self.SLICE_S)
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        self._executor.spin_once(timeout_sec=timeout_sec)
+
+    def spin_until_future_complete(self, future: Future, timeout_sec: float | None = None) -> None:
+        """Returns when ``future`` is done, or after ``timeout_sec`` (default: a slice at a time, forever)."""
+        if timeout_sec is not None:
+            self._executor.spin_until_future_complete(future, timeout_sec=timeout_sec)
+            return
+        while self.context.ok() and not future.done():
+            self._executor.spin_until_future_complete(future, timeout_sec=self.SLICE_S)
+
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
+        return self._executor.shutdown(timeout_sec=timeout_sec)
+
+
 def make_executor(context: Context | None = None) -> Executor:
-    """The executor every fjrc process spins its nodes with (never MultiThreadedExecutor:
-    it collapses to a few Hz here, see the stack facts)."""
-    return SingleThreadedExecutor(context=context)
+    """The executor every fjrc process spins its nodes with: rclpy's EventsExecutor (see
+    :class:`_EventsLoop`), which dispatches each event from C++ instead of rebuilding a wait
+    set in Python on every spin. The in-process lockstep loop ran about 7x faster with it than
+    with SingleThreadedExecutor (0.15x -> 1.0x real time before any other change: the wait-set
+    bookkeeping was 60 % of the loop). Never MultiThreadedExecutor: it collapses to a few Hz
+    here (stack facts). Rules for nodes spun by it: publish only from its callbacks, create
+    timers before spinning or from its callbacks, no guard conditions.
+    """
+    return cast(Executor, _EventsLoop(context))
 
 
 def default_parameter_files(node_files: Sequence[str]) -> list[Path]:
