@@ -6,10 +6,24 @@ reference on ``/effort_controller/joint_trajectory``; publishes motor torques on
 lockstep), its internals on ``/effort_controller/internals``, ``true`` on
 ``/effort_controller/ready`` once configured and fed a first state, and its counters on
 ``/diagnostics``. Everything it computes is in :class:`Supervisor` and the law.
+
+Input: states and references are validated by the bridge (names matched by name, sizes,
+finite values, stamps, plausible magnitudes: ``fjrc_msgs_bridge.limits``); a rejected message
+is counted per check (``rejected_<check>``) and dropped, the last good sample stays. A state
+pair whose stamp was already answered (the simulator re-publishes a state while the loop
+stalls, e.g. after a lost command or a controller restart) is not computed again: the command
+computed for it is sent again (``duplicate_states``), so a lockstep loop resumes and the law
+sees each state once. Each command says which state it answers (``fjrc_msgs_bridge.commands``).
+
+Start: for ``reference_wait_s`` (wall) after start-up the node answers no state until it has a
+reference (``states_before_reference``). A controller restarted mid-run then takes over with the
+latched reference instead of first holding, which would brake an arm still moving along it
+(lockstep); without a reference by then it holds, says ready, and the trajectory node starts.
 """
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 
 import numpy as np
@@ -27,6 +41,7 @@ from fjrc_msgs_bridge.diagnostics import WARN, OK, diagnostics_msg
 from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.internals import internals_msg
 from fjrc_msgs_bridge.joint_state import JointSample, JointStateDecoder
+from fjrc_msgs_bridge.limits import JointLimits, StateBounds
 from fjrc_msgs_bridge.node_params import node_parameters, run_node
 from fjrc_msgs_bridge.trajectory import reference_from_msg
 from fjrc_sim.config import ParameterReader
@@ -47,14 +62,22 @@ class ControllerNode(Node):
         self.supervisor = Supervisor(SupervisorConfig.from_parameters(read), law, self.nominal)
         self._publish_internals = read.boolean("publish_internals", default=True)
         diagnostics_period_s = read.number("diagnostics_period_s", positive=True)
+        reference_wait_s = read.number("reference_wait_s", default=0.5, non_negative=True)
         read.reject_unknown(["robot.", "lmi."])
 
         self._names = description.joint_names
-        self._decoder = JointStateDecoder(self._names)
+        self._limits = JointLimits.of_robot(self.nominal)
+        self._decoder = JointStateDecoder(self._names, bounds=StateBounds.plausible(self._limits))
         self._link: JointSample | None = None
         self._motor: JointSample | None = None
         self.rejected: Counter[str] = Counter()
+        self.states_accepted = 0
         self.commands_sent = 0
+        self.duplicate_states = 0
+        self.states_before_reference = 0
+        self._reference_wait_until_s = time.monotonic() + reference_wait_s
+        self._last_tick_stamp_ns: int | None = None
+        self._last_command: Float64MultiArray | None = None
         self._ready_sent = False
 
         self._command_pub = self.create_publisher(Float64MultiArray, "/effort_controller/commands", STATE_QOS)
@@ -78,6 +101,7 @@ class ControllerNode(Node):
         except MessageRejected as error:
             self._reject("/joint_states", error)
             return
+        self.states_accepted += 1
         self._tick_if_paired()
 
     def _on_motor_state(self, msg: JointState) -> None:
@@ -86,13 +110,13 @@ class ControllerNode(Node):
         except MessageRejected as error:
             self._reject("/motor_states", error)
             return
+        self.states_accepted += 1
         self._tick_if_paired()
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
         try:
-            start_s, reference = reference_from_msg(msg, self._names)
-        except (MessageRejected, ValueError) as error:
-            error = error if isinstance(error, MessageRejected) else MessageRejected("trajectory", str(error))
+            start_s, reference = reference_from_msg(msg, self._names, self._limits)
+        except MessageRejected as error:
             self._reject("/effort_controller/joint_trajectory", error)
             return
         self.supervisor.set_reference(start_s, reference)
@@ -106,6 +130,15 @@ class ControllerNode(Node):
         if link is None or motor is None or link.stamp_ns != motor.stamp_ns:
             return
         self._link = self._motor = None
+        if not self.supervisor.has_reference and time.monotonic() < self._reference_wait_until_s:
+            self.states_before_reference += 1
+            return
+        if link.stamp_ns == self._last_tick_stamp_ns:
+            self.duplicate_states += 1
+            self._command_pub.publish(self._last_command)
+            self.commands_sent += 1
+            return
+        self._last_tick_stamp_ns = link.stamp_ns
         now_s = self.get_clock().now().nanoseconds * 1e-9
         result = self.supervisor.update(
             link.stamp_s, link.position, link.velocity, motor.position, motor.velocity, max(now_s, link.stamp_s)
@@ -119,7 +152,8 @@ class ControllerNode(Node):
             self.rejected["rejected_non_finite_command"] += 1
             self.get_logger().error("law produced a non-finite torque; sending the hold command")
             result = self.supervisor.hold_after_fault(link.position, motor.position, motor.velocity)
-        self._command_pub.publish(command_msg(result.tau))
+        self._last_command = command_msg(result.tau, link.stamp_ns)
+        self._command_pub.publish(self._last_command)
         self.commands_sent += 1
         if self._publish_internals and result.internals:
             self._internals_pub.publish(internals_msg(link.stamp_s, result.internals))
@@ -129,7 +163,14 @@ class ControllerNode(Node):
 
     def _publish_diagnostics(self) -> None:
         now_s = self.get_clock().now().nanoseconds * 1e-9
-        counters = {"commands_sent": self.commands_sent, "restarts": self.supervisor.restarts, **self.rejected}
+        counters = {
+            "states_accepted": self.states_accepted,
+            "commands_sent": self.commands_sent,
+            "duplicate_states": self.duplicate_states,
+            "states_before_reference": self.states_before_reference,
+            "restarts": self.supervisor.restarts,
+            **self.rejected,
+        }
         level = WARN if self.rejected else OK
         self._diagnostics_pub.publish(
             diagnostics_msg(max(now_s, 0.0), self.get_name(), counters, level, self.supervisor.mode.value)

@@ -12,6 +12,16 @@ position where the hold began, plus a motor-side PD that keeps the motors there:
 so the springs carry the arm's weight at q_hold and the motors do not drift. A state
 stamp that goes backwards (simulator restarted, /clock jumped back) resets the law's
 integral and restarts the reference clock: the reference is then re-anchored at its start.
+For ``stale_after_periods`` ticks after such a restart the stale check is skipped: the node's
+clock may still show the old run's time until the new /clock reaches it, and the first states
+of the new run would otherwise look stale and be held.
+
+Start guard: tracking begins (a first or new reference, the end of a hold, a restart) only if
+the reference at that instant is within ``watchdog.max_start_error_rad`` of the measured link
+position on every joint; otherwise the arm stays in the hold (``hold_far_from_reference``) and
+the node says how far it is. A restarted controller, or a reference that starts where the arm is
+not, so never turns a large position error into a torque step: the law only ever takes over
+from an arm that is where the reference is.
 """
 
 from __future__ import annotations
@@ -42,10 +52,16 @@ class ControlLaw(Protocol):
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]: ...
 
 
+# 7x the hold's own sag in the worst 30 % scenario (payload 0 kg: 0.02 rad after 2 s of hold);
+# an arm stopped mid-rectangle is 0.2-0.6 rad from the start on joints 1-3
+DEFAULT_MAX_START_ERROR_RAD = 0.15
+
+
 class Mode(str, Enum):
     TRACKING = "tracking"
     HOLD_NO_REFERENCE = "hold_no_reference"
     HOLD_STALE_STATE = "hold_stale_state"
+    HOLD_FAR_FROM_REFERENCE = "hold_far_from_reference"
 
 
 @dataclass(frozen=True)
@@ -54,6 +70,7 @@ class SupervisorConfig:
     stale_after_periods: int
     hold_stiffness_nm_per_rad: np.ndarray
     hold_damping_nm_s_per_rad: np.ndarray
+    max_start_error_rad: float = DEFAULT_MAX_START_ERROR_RAD
 
     @classmethod
     def from_parameters(cls, read: ParameterReader, n_joints: int = 6) -> "SupervisorConfig":
@@ -62,6 +79,9 @@ class SupervisorConfig:
             stale_after_periods=read.integer("watchdog.stale_after_periods", minimum=1),
             hold_stiffness_nm_per_rad=read.vector("hold.stiffness_nm_per_rad", n_joints, positive=True),
             hold_damping_nm_s_per_rad=read.vector("hold.damping_nm_s_per_rad", n_joints, non_negative=True),
+            max_start_error_rad=read.number(
+                "watchdog.max_start_error_rad", default=DEFAULT_MAX_START_ERROR_RAD, positive=True
+            ),
         )
 
 
@@ -83,6 +103,8 @@ class Supervisor:
         self._reference_start_s = 0.0
         self._last_stamp_s: float | None = None
         self._hold_q: np.ndarray | None = None
+        self._check_start = True  # the next tracking tick must pass the start guard
+        self._clock_grace_ticks = 0  # ticks left without the stale check, after a restart
         self.mode = Mode.HOLD_NO_REFERENCE
         self.restarts = 0
 
@@ -94,6 +116,7 @@ class Supervisor:
         """A new reference replaces the old one; the law's integral restarts with it."""
         self._reference = reference
         self._reference_start_s = start_s
+        self._check_start = True
         self.law.reset()
 
     def reference_time(self, t: float) -> float:
@@ -112,16 +135,32 @@ class Supervisor:
             event = f"state time went back from {self._last_stamp_s:.3f} s to {t:.3f} s: law reset"
             if self._reference is not None:
                 self._reference_start_s = t + max(0.0, self._reference_start_s - self._last_stamp_s)
+            self._check_start = True
+            self._clock_grace_ticks = self.config.stale_after_periods
         self._last_stamp_s = t
         if self._reference is None:
             return self._hold(Mode.HOLD_NO_REFERENCE, q, theta, theta_dot, event)
-        if self.stale(t, now_s):
+        stale = self.stale(t, now_s) and not self._clock_grace_ticks
+        self._clock_grace_ticks = max(0, self._clock_grace_ticks - 1)
+        if stale:
             return self._hold(Mode.HOLD_STALE_STATE, q, theta, theta_dot, event)
-        if self.mode is not Mode.TRACKING:
-            self.law.reset()
+        ref = self._reference.sample(self.reference_time(t))
+        if self._check_start or self.mode is not Mode.TRACKING:
+            error = np.abs(ref.q - q)
+            if error.max() > self.config.max_start_error_rad:
+                joint = int(np.argmax(error))
+                if self.mode is not Mode.HOLD_FAR_FROM_REFERENCE:
+                    event = (event + "; " if event else "") + (
+                        f"the reference is {error[joint]:.3f} rad from the arm on joint {joint + 1} (at most "
+                        f"{self.config.max_start_error_rad:g} to start tracking): holding until a reference "
+                        "starts where the arm is"
+                    )
+                return self._hold(Mode.HOLD_FAR_FROM_REFERENCE, q, theta, theta_dot, event)
+            self._check_start = False
+            if self.mode is not Mode.TRACKING:
+                self.law.reset()
         self.mode = Mode.TRACKING
         self._hold_q = None
-        ref = self._reference.sample(self.reference_time(t))
         tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, self.config.control_period_s)
         return TickResult(tau, Mode.TRACKING, internals, event)
 

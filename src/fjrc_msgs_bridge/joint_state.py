@@ -9,6 +9,7 @@ import numpy as np
 from sensor_msgs.msg import JointState
 
 from fjrc_msgs_bridge.errors import MessageRejected
+from fjrc_msgs_bridge.limits import StateBounds
 from fjrc_msgs_bridge.stamps import nanoseconds_from_time, time_msg
 
 
@@ -49,12 +50,16 @@ class JointStateDecoder:
 
     Joint names are matched by name, so a publisher may send them in any order; a
     message missing a joint, naming an unknown or duplicate one, with fields of the
-    wrong length or non-finite values is rejected as a whole.
+    wrong length or non-finite values, a negative stamp, or (given ``bounds``, in the
+    receiver's joint order) implausible magnitudes is rejected as a whole.
     """
 
-    def __init__(self, joint_names: Sequence[str], require_effort: bool = False) -> None:
+    def __init__(
+        self, joint_names: Sequence[str], require_effort: bool = False, bounds: StateBounds | None = None
+    ) -> None:
         self._names = list(joint_names)
         self._require_effort = require_effort
+        self._bounds = bounds
         self._last_names: list[str] | None = None
         self._order: np.ndarray | None = None
 
@@ -80,6 +85,8 @@ class JointStateDecoder:
             if not np.all(np.isfinite(array)):
                 raise MessageRejected("non_finite", f"{field_name} contains {array.tolist()}")
             arrays[field_name] = array[self._order]
+            if self._bounds is not None:
+                self._bounds.check(field_name, arrays[field_name])
         return JointSample(
             stamp_ns=nanoseconds_from_time(msg.header.stamp),
             position=arrays["position"],

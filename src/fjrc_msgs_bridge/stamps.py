@@ -28,15 +28,21 @@ def duration_msg(seconds: float) -> Duration:
     return Duration(sec=ns // _NS, nanosec=ns % _NS)
 
 
+def _check(stamp: Time | Duration) -> None:
+    # sim time starts at 0 and every fjrc duration is >= 0: a negative one is corrupt
+    if stamp.nanosec >= _NS or stamp.sec < 0:
+        raise MessageRejected(
+            "stamp", f"sec {stamp.sec}, nanosec {stamp.nanosec}: need sec >= 0, nanosec < 1e9"
+        )
+
+
 def seconds_from_time(stamp: Time | Duration) -> float:
-    if stamp.nanosec >= _NS:
-        raise MessageRejected("stamp", f"nanosec {stamp.nanosec} >= 1e9")
+    _check(stamp)
     return stamp.sec + stamp.nanosec * 1e-9
 
 
 def nanoseconds_from_time(stamp: Time | Duration) -> int:
-    if stamp.nanosec >= _NS:
-        raise MessageRejected("stamp", f"nanosec {stamp.nanosec} >= 1e9")
+    _check(stamp)
     return stamp.sec * _NS + stamp.nanosec
 
 

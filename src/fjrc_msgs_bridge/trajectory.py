@@ -24,6 +24,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from fjrc_controller.reference import SplineReference
 from fjrc_msgs_bridge.errors import MessageRejected
+from fjrc_msgs_bridge.limits import JointLimits, check_reference_limits
 from fjrc_msgs_bridge.stamps import duration_msg, nanoseconds_from_time, time_msg
 
 
@@ -49,8 +50,16 @@ def trajectory_msg(
     return msg
 
 
-def reference_from_msg(msg: JointTrajectory, joint_names: Sequence[str]) -> tuple[float, SplineReference]:
-    """Validate a JointTrajectory and return (start time in s, reference in our joint order)."""
+def reference_from_msg(
+    msg: JointTrajectory, joint_names: Sequence[str], limits: JointLimits | None = None
+) -> tuple[float, SplineReference]:
+    """Validate a JointTrajectory and return (start time in s, reference in our joint order).
+
+    Every point's positions (and velocities and accelerations, when given) must have one
+    finite value per joint; given ``limits``, the rebuilt spline must stay inside the joint
+    range and speed limits (``fjrc_msgs_bridge.limits``). Any failure raises
+    :class:`MessageRejected`, never another exception.
+    """
     names = list(msg.joint_names)
     expected = list(joint_names)
     if sorted(names) != sorted(expected) or len(set(names)) != len(names):
@@ -66,6 +75,12 @@ def reference_from_msg(msg: JointTrajectory, joint_names: Sequence[str]) -> tupl
             raise MessageRejected(
                 "field_size", f"point {i} has {len(point.positions)} positions, expected {n}"
             )
+        for field_name in ("velocities", "accelerations"):
+            size = len(getattr(point, field_name))
+            if size not in (0, n):
+                raise MessageRejected(
+                    "field_size", f"point {i} has {size} {field_name}, expected {n} or none"
+                )
         times[i] = nanoseconds_from_time(point.time_from_start) / 1e9
         positions[i] = np.asarray(point.positions, dtype=float)[order]
     ends = []
@@ -73,21 +88,32 @@ def reference_from_msg(msg: JointTrajectory, joint_names: Sequence[str]) -> tupl
         point = msg.points[i]
         for field_name in ("velocities", "accelerations"):
             values = np.asarray(getattr(point, field_name), dtype=float)
-            if values.size == 0:
-                values = np.zeros(n)
-            elif values.shape != (n,):
-                raise MessageRejected("field_size", f"point {i} has {values.size} {field_name}, expected {n}")
-            ends.append(values[order])
-    if not (np.all(np.isfinite(positions)) and all(np.all(np.isfinite(v)) for v in ends)):
+            ends.append(values[order] if values.size else np.zeros(n))
+    # intermediate velocities and accelerations do not shape the spline, but a message
+    # carrying non-finite numbers anywhere is corrupt as a whole
+    given = [
+        np.asarray(getattr(p, field_name), dtype=float)
+        for p in msg.points
+        for field_name in ("velocities", "accelerations")
+    ]
+    if not (np.all(np.isfinite(positions)) and all(np.all(np.isfinite(v)) for v in given)):
         raise MessageRejected("non_finite", "trajectory contains non-finite values")
     if not np.all(np.diff(times) > 0.0):
         raise MessageRejected("time_from_start", "time_from_start must be strictly increasing")
-    reference = SplineReference(
-        times,
-        positions,
-        start_velocity=ends[0],
-        start_acceleration=ends[1],
-        end_velocity=ends[2],
-        end_acceleration=ends[3],
-    )
-    return nanoseconds_from_time(msg.header.stamp) / 1e9, reference
+    start_s = nanoseconds_from_time(msg.header.stamp) / 1e9
+    # absurd (finite) knots overflow inside the spline: the limit check then rejects the result
+    with np.errstate(over="ignore", invalid="ignore"):
+        try:
+            reference = SplineReference(
+                times,
+                positions,
+                start_velocity=ends[0],
+                start_acceleration=ends[1],
+                end_velocity=ends[2],
+                end_acceleration=ends[3],
+            )
+        except (ValueError, np.linalg.LinAlgError) as error:
+            raise MessageRejected("spline", f"no quintic spline through the points: {error}") from None
+        if limits is not None:
+            check_reference_limits(reference, limits)
+    return start_s, reference

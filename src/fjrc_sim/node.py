@@ -6,9 +6,15 @@ theta, theta', applied torque), all stamped in simulated time, and its counters 
 ``/diagnostics``. The simulator is the clock source: it runs on wall time itself and refuses
 ``use_sim_time: true``.
 
-- ``mode: lockstep``: the initial state is published at start and again every
-  ``lockstep_republish_period_s`` (wall) until the first command, so late subscribers get it;
-  then each accepted command advances one control period and the new state is published.
+- ``mode: lockstep``: the initial state is published at start; each accepted command advances
+  one control period and the new state is published. Whenever a whole
+  ``lockstep_republish_period_s`` (wall) passes without a command, the current state is
+  published again (same stamp; counted as ``republished_states``): before the first command,
+  so late subscribers get it, and after a lost command or a controller restart, so the loop
+  resumes. The controller answers a state it has already answered with the same command,
+  without computing again (fjrc_controller.node). A command that says which state it answers
+  (``fjrc_msgs_bridge.commands``) is applied only to that state: a late or re-sent one for a
+  state already advanced past is dropped (``stale_commands``), so each state gets one command.
 - ``mode: realtime``: a wall timer at the control rate advances with the last command held;
   with none yet, or none for ``command_timeout_s``, the motors hold (simulator.py). Each tick
   advances sim time by exactly one period: a late tick delays sim time, it never skips.
@@ -39,7 +45,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from fjrc_msgs_bridge.commands import command_from_msg
+from fjrc_msgs_bridge.commands import answered_stamp_ns, command_from_msg
 from fjrc_msgs_bridge.diagnostics import ERROR, OK, WARN, diagnostics_msg
 from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.node_params import NodeStop, default_parameter_files, node_parameters, run_node
@@ -89,11 +95,11 @@ class SimulatorNode(Node):
         self._motor_msg = JointStateFiller(description.joint_names)
         self.create_subscription(Float64MultiArray, COMMAND_TOPIC, self._on_command, qos)
 
-        self._republish_timer = None
+        self.republished_states = 0
+        self.stale_commands = 0
+        self._step_at_last_republish_check = 0
         if self.config.mode == "lockstep":
-            self._republish_timer = self.create_timer(
-                self.config.lockstep_republish_period_s, self._publish_state
-            )
+            self.create_timer(self.config.lockstep_republish_period_s, self._republish_if_stalled)
         else:
             self.create_timer(self.config.control_period_s, self._on_realtime_tick)
         scaling = self.config.plant
@@ -109,6 +115,7 @@ class SimulatorNode(Node):
     def _on_command(self, msg: Float64MultiArray) -> None:
         try:
             command = command_from_msg(msg, N_JOINTS)
+            answers_ns = answered_stamp_ns(msg)
         except MessageRejected as error:
             self.rejected[error.check] += 1
             self.get_logger().warning(
@@ -118,13 +125,19 @@ class SimulatorNode(Node):
         if self.config.mode == "realtime":
             self.sim.submit(command, time.monotonic())
             return
-        if self._republish_timer is not None:
-            self.destroy_timer(self._republish_timer)
-            self._republish_timer = None
+        if answers_ns is not None and answers_ns != self.sim.time_ns:
+            self.stale_commands += 1
+            return
         self._advance(command)
 
     def _on_realtime_tick(self) -> None:
         self._advance(None)
+
+    def _republish_if_stalled(self) -> None:
+        if self.sim.step_count == self._step_at_last_republish_check:
+            self.republished_states += 1
+            self._publish_state()
+        self._step_at_last_republish_check = self.sim.step_count
 
     def _advance(self, command: np.ndarray | None) -> None:
         try:
@@ -174,6 +187,8 @@ class SimulatorNode(Node):
             values[f"saturated_periods_{name}"] = int(count)
         values["hold_periods"] = self.sim.hold_periods
         values["command_timeouts"] = self.sim.command_timeouts
+        values["republished_states"] = self.republished_states
+        values["stale_commands"] = self.stale_commands
         return values
 
     def _publish_diagnostics(self, level: bytes | None = None, message: str = "") -> None:
