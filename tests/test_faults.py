@@ -183,6 +183,11 @@ def test_a_reference_away_from_the_arm_is_held_not_tracked(nominal_robot):
     assert (
         supervisor.update(2e-3, q0, at_rest.v, at_rest.theta, at_rest.theta_dot, 2e-3).mode is Mode.TRACKING
     )
+    # while tracking, a new reference that is far from the arm now is refused and tracking goes on
+    refusal = supervisor.set_reference(0.0, far)
+    assert "refused: it is 0.300 rad from the arm on joint 3" in refusal
+    assert supervisor.update(3e-3, q0, at_rest.v, at_rest.theta, at_rest.theta_dot, 3e-3).mode is Mode.TRACKING
+    assert supervisor.set_reference(0.0, small_move(q0)) is None  # a near one replaces the current one
     # time goes back (simulator restarted) while the arm is elsewhere: the re-anchored start is checked too
     moved = q0 + 2 * MOVE_RAD  # 0.1 rad from the start on joints 1, 2 and 6
     result = supervisor.update(0.0, moved, at_rest.v, at_rest.theta, at_rest.theta_dot, 0.0)

@@ -119,7 +119,10 @@ class ControllerNode(Node):
         except MessageRejected as error:
             self._reject("/effort_controller/joint_trajectory", error)
             return
-        self.supervisor.set_reference(start_s, reference)
+        refusal = self.supervisor.set_reference(start_s, reference)
+        if refusal:
+            self._reject("/effort_controller/joint_trajectory", MessageRejected("far_reference", refusal))
+            return
         self.get_logger().info(
             f"reference: {len(msg.points)} points, {reference.duration_s:.3f} s, starts at {start_s:.3f} s"
         )

@@ -21,7 +21,9 @@ the reference at that instant is within ``watchdog.max_start_error_rad`` of the 
 position on every joint; otherwise the arm stays in the hold (``hold_far_from_reference``) and
 the node says how far it is. A restarted controller, or a reference that starts where the arm is
 not, so never turns a large position error into a torque step: the law only ever takes over
-from an arm that is where the reference is.
+from an arm that is where the reference is. For the same reason a new reference that arrives
+while tracking and is that far from the arm now is refused, and tracking goes on (a controller
+restarted mid-run says ready again, and the trajectory node answers with a new start).
 """
 
 from __future__ import annotations
@@ -102,6 +104,7 @@ class Supervisor:
         self._reference: SplineReference | None = None
         self._reference_start_s = 0.0
         self._last_stamp_s: float | None = None
+        self._last_q: np.ndarray | None = None
         self._hold_q: np.ndarray | None = None
         self._check_start = True  # the next tracking tick must pass the start guard
         self._clock_grace_ticks = 0  # ticks left without the stale check, after a restart
@@ -112,12 +115,22 @@ class Supervisor:
     def has_reference(self) -> bool:
         return self._reference is not None
 
-    def set_reference(self, start_s: float, reference: SplineReference) -> None:
-        """A new reference replaces the old one; the law's integral restarts with it."""
+    def set_reference(self, start_s: float, reference: SplineReference) -> str | None:
+        """A new reference replaces the old one and the law's integral restarts with it; while
+        tracking, one that is too far from the arm now is refused: returns why, else None."""
+        if self.mode is Mode.TRACKING and self._last_q is not None and self._last_stamp_s is not None:
+            error = np.abs(reference.sample(self._last_stamp_s - start_s).q - self._last_q)
+            if error.max() > self.config.max_start_error_rad:
+                joint = int(np.argmax(error))
+                return (
+                    f"refused: it is {error[joint]:.3f} rad from the arm on joint {joint + 1} now (at most "
+                    f"{self.config.max_start_error_rad:g}); tracking the current reference on"
+                )
         self._reference = reference
         self._reference_start_s = start_s
         self._check_start = True
         self.law.reset()
+        return None
 
     def reference_time(self, t: float) -> float:
         return t - self._reference_start_s
@@ -138,6 +151,7 @@ class Supervisor:
             self._check_start = True
             self._clock_grace_ticks = self.config.stale_after_periods
         self._last_stamp_s = t
+        self._last_q = q
         if self._reference is None:
             return self._hold(Mode.HOLD_NO_REFERENCE, q, theta, theta_dot, event)
         stale = self.stale(t, now_s) and not self._clock_grace_ticks
