@@ -23,7 +23,7 @@ class RecordingLaw:
     def reset(self) -> None:
         self.resets += 1
 
-    def update(self, t, q, v, theta, theta_dot, ref, dt):
+    def update(self, t, q, v, theta, theta_dot, ref, dt, desired=None):
         self.samples.append((t, ref))
         return np.full(6, 7.0), {"e": ref.q - q}
 
@@ -129,3 +129,25 @@ def test_bad_supervisor_parameters_name_the_key(key, value, match):
     params[key] = value
     with pytest.raises(ParameterError, match=match):
         SupervisorConfig.from_parameters(ParameterReader(params))
+
+
+class DesiredTorqueLaw(RecordingLaw):
+    uses_desired_torque = True
+
+    def update(self, t, q, v, theta, theta_dot, ref, dt, desired=None):
+        self.desired = desired
+        return super().update(t, q, v, theta, theta_dot, ref, dt)
+
+
+def test_a_law_that_uses_h_d_gets_the_exact_values_from_the_table(nominal_robot):
+    from fjrc_controller.desired_torque import DesiredTorqueModel
+
+    law = DesiredTorqueLaw()
+    supervisor = Supervisor(config(), law, nominal_robot)
+    supervisor.set_reference(0.25, reference())
+    for t in (0.25 + 0.137, 0.25 + 0.5, 0.25 + 0.999):
+        ref = reference().sample(t - 0.25)
+        supervisor.update(t, ref.q, ref.qd, ref.q, ref.qd, now_s=t)
+        exact = DesiredTorqueModel(nominal_robot).evaluate(ref)
+        for got, want in ((law.desired.h, exact.h), (law.desired.h_dot, exact.h_dot), (law.desired.h_ddot, exact.h_ddot)):
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())

@@ -146,6 +146,7 @@ class CtHinfLaw:
     """The paper's computed torque + nonlinear H-infinity law (see the module docstring)."""
 
     name = "ct_hinf"
+    uses_desired_torque = True  # accepts a precomputed h_d table sample in update(desired=...)
 
     def __init__(
         self,

@@ -30,28 +30,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Protocol
 
 import numpy as np
 
+from fjrc_controller.desired_torque import DesiredTorqueModel, DesiredTorqueTable
+from fjrc_controller.laws import ControlLaw
 from fjrc_controller.reference import ReferenceSample, SplineReference
 from fjrc_sim.config import ParameterReader
 from fjrc_sim.robot import FlexibleJointRobot
-
-
-class ControlLaw(Protocol):
-    def reset(self) -> None: ...
-
-    def update(
-        self,
-        t: float,
-        q: np.ndarray,
-        v: np.ndarray,
-        theta: np.ndarray,
-        theta_dot: np.ndarray,
-        ref: ReferenceSample,
-        dt: float,
-    ) -> tuple[np.ndarray, dict[str, np.ndarray]]: ...
 
 
 # 7x the hold's own sag in the worst 30 % scenario (payload 0 kg: 0.02 rad after 2 s of hold);
@@ -102,6 +88,10 @@ class Supervisor:
         self._nominal = nominal
         self._k = nominal.stiffness_nm_per_rad
         self._reference: SplineReference | None = None
+        # h_d, h_d', h_d'' of the whole reference, computed once per reference on the control-period
+        # grid (exact there, where the ticks fall): the exact per-tick evaluation costs ~4x the budget
+        self._desired_model = DesiredTorqueModel(nominal) if getattr(law, "uses_desired_torque", False) else None
+        self._desired_table: DesiredTorqueTable | None = None
         self._reference_start_s = 0.0
         self._last_stamp_s: float | None = None
         self._last_q: np.ndarray | None = None
@@ -128,6 +118,8 @@ class Supervisor:
                 )
         self._reference = reference
         self._reference_start_s = start_s
+        if self._desired_model is not None:
+            self._desired_table = DesiredTorqueTable(self._desired_model, reference, self.config.control_period_s)
         self._check_start = True
         self.law.reset()
         return None
@@ -158,7 +150,8 @@ class Supervisor:
         self._clock_grace_ticks = max(0, self._clock_grace_ticks - 1)
         if stale:
             return self._hold(Mode.HOLD_STALE_STATE, q, theta, theta_dot, event)
-        ref = self._reference.sample(self.reference_time(t))
+        t_ref = self.reference_time(t)
+        ref = self._reference.sample(t_ref)
         if self._check_start or self.mode is not Mode.TRACKING:
             error = np.abs(ref.q - q)
             if error.max() > self.config.max_start_error_rad:
@@ -175,7 +168,8 @@ class Supervisor:
                 self.law.reset()
         self.mode = Mode.TRACKING
         self._hold_q = None
-        tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, self.config.control_period_s)
+        desired = self._desired_table.at(t_ref) if self._desired_table is not None else None
+        tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, self.config.control_period_s, desired=desired)
         return TickResult(tau, Mode.TRACKING, internals, event)
 
     def hold_after_fault(self, q: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray) -> TickResult:
