@@ -2,6 +2,7 @@
 baseline against Pinocchio, and a smoke run of ``fjrc-bench`` in a tiny configuration."""
 
 import numpy as np
+import pytest
 
 from fjrc_sim.plant import FlexibleJointPlant
 from fjrc_sim.simulator import Simulator
@@ -38,3 +39,46 @@ def test_the_matrix_form_of_the_plant_step_is_textbook_rk4():
         worst = max(worst, float(np.max(np.abs(plant.state_vector - x) / (1.0 + np.abs(x)))))
     assert np.max(np.abs(plant.state.q - q0)) > 0.01
     assert worst < 1e-9
+
+
+def test_realtime_loop_stats_count_misses_and_match_answers_to_their_states():
+    """Ticks every 1 ms from 10 s; the states answered after 0.305 ms, except state 2 (answered
+    after 1.505 ms, past the next tick: one miss) and state 4 (never: a second miss)."""
+    from fjrc_sim.node import RealtimeLoopStats
+
+    stats = RealtimeLoopStats(period_ns=1_000_000)
+    answers = {0: 0.305e-3, 1: 0.305e-3, 2: 1.505e-3, 3: 0.305e-3, 5: 0.305e-3, 6: 0.305e-3}
+    events = []
+    for k in range(8):
+        events.append((10.0 + k * 1e-3, "tick", k))
+        if k in answers:
+            events.append((10.0 + k * 1e-3 + answers[k], "command", k))
+    for wall, kind, k in sorted(events):
+        if kind == "tick":
+            stats.tick(wall)
+            stats.published(k * 1_000_000, wall)
+        else:
+            stats.command(k * 1_000_000, wall)
+    counters = stats.counters()
+    # counting starts at the first command (during period 0): ticks 1..7 close periods 0..6
+    assert counters["realtime_periods"] == 7
+    assert counters["deadline_misses"] == 2  # periods 2 and 4
+    assert counters["commands_received"] == 6
+    assert counters["realtime_window_s"] == pytest.approx(7e-3 - 0.305e-3, abs=1e-9)
+    # 5 answers after 0.305 ms, one after 1.505 ms: 10 us bins, reported by their upper edge
+    assert counters["command_latency_us_p50"] == 310.0
+    assert counters["command_latency_us_max"] == 1510.0
+    assert counters["commands_unmatched_or_over_50ms"] == 0
+
+
+def test_realtime_loop_stats_take_an_unlabelled_command_as_the_answer_to_the_latest_state():
+    from fjrc_sim.node import RealtimeLoopStats
+
+    stats = RealtimeLoopStats(period_ns=1_000_000)
+    stats.tick(1.0)
+    stats.published(0, 1.0)
+    stats.command(None, 1.000205)
+    stats.tick(1.001)
+    counters = stats.counters()
+    assert counters["realtime_periods"] == 1 and counters["deadline_misses"] == 0
+    assert counters["command_latency_us_p50"] == 210.0

@@ -18,6 +18,10 @@ theta, theta', applied torque), all stamped in simulated time, and its counters 
 - ``mode: realtime``: a wall timer at the control rate advances with the last command held;
   with none yet, or none for ``command_timeout_s``, the motors hold (simulator.py). Each tick
   advances sim time by exactly one period: a late tick delays sim time, it never skips.
+  From the first command on, the node also measures the loop (:class:`RealtimeLoopStats`,
+  published with the counters): a period misses its deadline when no command answering the
+  state published at its start has arrived by the next tick; the latency of a command is the
+  wall time from the publication of the state it answers to its receipt here.
 
 A command of the wrong length or with a non-finite value is rejected (counted per check,
 warned about at most once a second) and the last good one stays. A diverged state is never
@@ -67,6 +71,98 @@ PARAMETER_FILES = ["simulator.yaml"]
 COMMAND_TOPIC = "/effort_controller/commands"
 
 
+class RealtimeLoopStats:
+    """Deadline misses, command latency and tick jitter of the realtime loop (wall clock, s).
+
+    The node calls :meth:`tick` at the start of each timer tick, :meth:`published` when it
+    publishes a state and :meth:`command` when a command arrives. Counting starts with the
+    first command. A period (tick to tick) misses when the state published at its start got no
+    answer before its end. A command that names the state it answers
+    (``fjrc_msgs_bridge.commands``) is matched to that state's publication; one that does not is
+    taken to answer the latest state. Latencies and tick intervals go into 10 us bins (up to
+    50 ms; beyond, into an overflow count), so percentiles cost nothing per tick.
+    """
+
+    BIN_S = 1e-5
+    BINS = 5000
+    RING = 1024  # publications remembered for matching answers (1 s at 1 kHz)
+
+    def __init__(self, period_ns: int) -> None:
+        self._period_ns = period_ns
+        self._ring_stamps = [-1] * self.RING
+        self._ring_walls = [0.0] * self.RING
+        self._latency_bins = np.zeros(self.BINS + 1, dtype=np.int64)  # last: overflow or unmatched
+        self._interval_bins = np.zeros(self.BINS + 1, dtype=np.int64)
+        self._latest_ns = -1
+        self._latest_answered = False
+        self._first_command_s: float | None = None
+        self._last_tick_s: float | None = None
+        self.periods = 0
+        self.misses = 0
+        self.commands = 0
+
+    def _bin(self, seconds: float) -> int:
+        return min(int(seconds / self.BIN_S), self.BINS)
+
+    def tick(self, wall_s: float) -> None:
+        if self._first_command_s is not None and self._last_tick_s is not None:
+            self.periods += 1
+            if not self._latest_answered:
+                self.misses += 1
+            self._interval_bins[self._bin(wall_s - self._last_tick_s)] += 1
+        self._last_tick_s = wall_s
+
+    def published(self, stamp_ns: int, wall_s: float) -> None:
+        slot = (stamp_ns // self._period_ns) % self.RING
+        self._ring_stamps[slot] = stamp_ns
+        self._ring_walls[slot] = wall_s
+        self._latest_ns = stamp_ns
+        self._latest_answered = False
+
+    def command(self, answers_ns: int | None, wall_s: float) -> None:
+        if self._first_command_s is None:
+            self._first_command_s = wall_s
+        self.commands += 1
+        stamp = self._latest_ns if answers_ns is None else answers_ns
+        slot = (stamp // self._period_ns) % self.RING
+        if stamp >= 0 and self._ring_stamps[slot] == stamp:
+            self._latency_bins[self._bin(wall_s - self._ring_walls[slot])] += 1
+        else:
+            self._latency_bins[self.BINS] += 1
+        if stamp == self._latest_ns:
+            self._latest_answered = True
+
+    @classmethod
+    def _percentile_us(cls, bins: np.ndarray, q: float) -> float:
+        """Upper edge of the bin holding the q-th percentile, us (inf if in the overflow)."""
+        total = int(bins.sum())
+        if total == 0:
+            return float("nan")
+        index = int(np.searchsorted(np.cumsum(bins), q / 100.0 * total))
+        return float("inf") if index >= cls.BINS else (index + 1) * cls.BIN_S * 1e6
+
+    def counters(self) -> dict[str, int | float]:
+        window_s = 0.0
+        if self._first_command_s is not None and self._last_tick_s is not None:
+            window_s = max(0.0, self._last_tick_s - self._first_command_s)
+        rate = (lambda count: count / window_s) if window_s > 0.0 else (lambda count: 0.0)
+        return {
+            "realtime_window_s": window_s,
+            "realtime_periods": self.periods,
+            "deadline_misses": self.misses,
+            "deadline_miss_ratio": self.misses / self.periods if self.periods else 0.0,
+            "control_rate_hz": rate(self.periods - self.misses),
+            "tick_rate_hz": rate(self.periods),
+            "commands_received": self.commands,
+            "command_latency_us_p50": self._percentile_us(self._latency_bins, 50),
+            "command_latency_us_p99": self._percentile_us(self._latency_bins, 99),
+            "command_latency_us_max": self._percentile_us(self._latency_bins, 100),
+            "commands_unmatched_or_over_50ms": int(self._latency_bins[self.BINS]),
+            "tick_interval_us_p99": self._percentile_us(self._interval_bins, 99),
+            "tick_interval_us_max": self._percentile_us(self._interval_bins, 100),
+        }
+
+
 def read_node_configuration(params: Mapping[str, Any]) -> tuple[SimulatorConfig, RobotDescription]:
     """As :func:`fjrc_sim.simulator.read_configuration`, and the simulator keeps wall time."""
     if params.get("use_sim_time", False) is not False:
@@ -97,6 +193,9 @@ class SimulatorNode(Node):
 
         self.republished_states = 0
         self.stale_commands = 0
+        self.realtime_stats: RealtimeLoopStats | None = None
+        if self.config.mode == "realtime":
+            self.realtime_stats = RealtimeLoopStats(self.config.control_period_ns)
         self._step_at_last_republish_check = 0
         if self.config.mode == "lockstep":
             self.create_timer(self.config.lockstep_republish_period_s, self._republish_if_stalled)
@@ -122,8 +221,10 @@ class SimulatorNode(Node):
                 f"rejected command ({error}); keeping the last good one", throttle_duration_sec=1.0
             )
             return
-        if self.config.mode == "realtime":
-            self.sim.submit(command, time.monotonic())
+        if self.realtime_stats is not None:
+            now_s = time.monotonic()
+            self.realtime_stats.command(answers_ns, now_s)
+            self.sim.submit(command, now_s)
             return
         if answers_ns is not None and answers_ns != self.sim.time_ns:
             self.stale_commands += 1
@@ -131,6 +232,7 @@ class SimulatorNode(Node):
         self._advance(command)
 
     def _on_realtime_tick(self) -> None:
+        self.realtime_stats.tick(time.monotonic())
         self._advance(None)
 
     def _republish_if_stalled(self) -> None:
@@ -171,6 +273,8 @@ class SimulatorNode(Node):
         n = N_JOINTS
         q, theta = x[:n], x[2 * n : 3 * n]
         elastic = self._stiffness * (theta - q)
+        if self.realtime_stats is not None:
+            self.realtime_stats.published(stamp, time.monotonic())
         self._clock_pub.publish(self._clock_msg.fill(stamp))
         self._link_pub.publish(self._link_msg.fill(stamp, q, x[n : 2 * n], elastic))
         self._motor_pub.publish(self._motor_msg.fill(stamp, theta, x[3 * n :], self.sim.applied_torque))
@@ -189,6 +293,8 @@ class SimulatorNode(Node):
         values["command_timeouts"] = self.sim.command_timeouts
         values["republished_states"] = self.republished_states
         values["stale_commands"] = self.stale_commands
+        if self.realtime_stats is not None:
+            values.update(self.realtime_stats.counters())
         return values
 
     def _publish_diagnostics(self, level: bytes | None = None, message: str = "") -> None:
