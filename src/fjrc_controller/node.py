@@ -87,7 +87,7 @@ class ControllerNode(Node):
         self.create_subscription(JointState, "/joint_states", self._on_link_state, STATE_QOS)
         self.create_subscription(JointState, "/motor_states", self._on_motor_state, STATE_QOS)
         self.create_subscription(JointTrajectory, "/effort_controller/joint_trajectory", self._on_trajectory, LATCHED)
-        self.create_timer(diagnostics_period_s, self._publish_diagnostics)
+        self.create_timer(diagnostics_period_s, self.publish_diagnostics)
         self.get_logger().info(f"law {self.law_name}; waiting for state and reference")
 
     # -- inputs -------------------------------------------------------------------------
@@ -164,7 +164,7 @@ class ControllerNode(Node):
             self._ready_pub.publish(Bool(data=True))
             self._ready_sent = True
 
-    def _publish_diagnostics(self) -> None:
+    def publish_diagnostics(self) -> None:
         now_s = self.get_clock().now().nanoseconds * 1e-9
         counters = {
             "states_accepted": self.states_accepted,
@@ -180,7 +180,7 @@ class ControllerNode(Node):
         )
 
     def destroy_node(self) -> None:
-        self._publish_diagnostics()
+        self.publish_diagnostics()
         super().destroy_node()
 
 

@@ -11,6 +11,7 @@ before it creates any publisher, with the key named.
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, cast
@@ -18,6 +19,7 @@ from typing import Any, cast
 import rclpy
 import yaml
 from rclpy.context import Context
+from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -43,7 +45,8 @@ class _EventsLoop:
     future that never completes until the context shuts down; a signal raises at once (Python's
     handler runs in the first callback or when the slice returns), an exception raised in a
     callback (``NodeStop``) ends :meth:`spin` and reaches the caller after the executor has
-    logged it.
+    logged it. An event still queued for an entity destroyed before the executor saw it go
+    raises ``InvalidHandle``; it is dropped, as rclpy's own executors do.
     """
 
     SLICE_S = 0.1  # longest wait for a shutdown that comes without a callback
@@ -64,18 +67,32 @@ class _EventsLoop:
 
     def spin(self) -> None:
         while self.context.ok():
-            self._executor.spin_until_future_complete(self._never, timeout_sec=self.SLICE_S)
+            self._spin_slice(self._never, self.SLICE_S)
 
     def spin_once(self, timeout_sec: float | None = None) -> None:
-        self._executor.spin_once(timeout_sec=timeout_sec)
+        try:
+            self._executor.spin_once(timeout_sec=timeout_sec)
+        except InvalidHandle:
+            pass
 
     def spin_until_future_complete(self, future: Future, timeout_sec: float | None = None) -> None:
         """Returns when ``future`` is done, or after ``timeout_sec`` (default: a slice at a time, forever)."""
         if timeout_sec is not None:
-            self._executor.spin_until_future_complete(future, timeout_sec=timeout_sec)
+            self._spin_slice(future, timeout_sec)
             return
         while self.context.ok() and not future.done():
-            self._executor.spin_until_future_complete(future, timeout_sec=self.SLICE_S)
+            self._spin_slice(future, self.SLICE_S)
+
+    def _spin_slice(self, future: Future, timeout_sec: float) -> None:
+        deadline = time.monotonic() + timeout_sec
+        while True:
+            try:
+                remaining_s = max(0.0, deadline - time.monotonic())
+                self._executor.spin_until_future_complete(future, timeout_sec=remaining_s)
+                return
+            except InvalidHandle:
+                if future.done() or time.monotonic() >= deadline:
+                    return
 
     def shutdown(self, timeout_sec: float | None = None) -> bool:
         return self._executor.shutdown(timeout_sec=timeout_sec)

@@ -45,6 +45,7 @@ NODES = (
     ),
 )
 SETTLE_AFTER_REFERENCE_S = 1.0
+DRAIN_S = 0.3  # wall time the recorder gets to take in what is in flight before it stops
 
 
 @dataclass(frozen=True)
@@ -199,6 +200,7 @@ def run_in_process(plan: RunPlan) -> dict[str, int]:
 
     import rclpy
     from rclpy.context import Context
+    from rclpy.task import Future
     from fjrc_msgs_bridge.node_params import NodeStop, make_executor
 
     context = Context()
@@ -220,6 +222,15 @@ def run_in_process(plan: RunPlan) -> dict[str, int]:
             if stop.exit_code:
                 print(f"fjrc-run: {stop}", file=sys.stderr)
     finally:
+        # as over processes: the nodes send their last counters, the recorder takes in what is
+        # in flight, then everything stops (a NodeStop from the stopped simulator is expected)
+        for node in nodes:
+            if hasattr(node, "publish_diagnostics"):
+                node.publish_diagnostics()
+        try:
+            executor.spin_until_future_complete(Future(), timeout_sec=DRAIN_S)
+        except NodeStop:
+            pass
         for node in reversed(nodes):
             node.destroy_node()
         executor.shutdown()

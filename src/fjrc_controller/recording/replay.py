@@ -53,7 +53,7 @@ class BagPlayer(Node):
 
     def __init__(self, bag: BagContents, topics: Sequence[str], **kwargs) -> None:
         super().__init__("fjrc_replay", **kwargs)
-        self._publishers = {
+        self._topic_publishers = {
             topic: self.create_publisher(
                 message_class(bag.topic_types[topic]), topic, _qos_for(bag.topic_qos.get(topic, []))
             )
@@ -70,7 +70,7 @@ class BagPlayer(Node):
             delay = due - time.monotonic()
             if delay > 0.0:
                 time.sleep(delay)
-            self._publishers[message.topic].publish(message.data)
+            self._topic_publishers[message.topic].publish(message.data)
         return count + 1
 
 
