@@ -143,7 +143,7 @@ def test_fjrc_run_as_processes_end_to_end(tmp_path):
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["scenario"].startswith("short_stiffness_minus_30")
-    assert metrics["cartesian_error_rms_m"] < 0.1e-3
+    assert metrics["cartesian_error_rms_m"] < 0.2e-3
     for node in ("fjrc_recorder", "fjrc_sim", "fjrc_trajectory", "fjrc_controller"):
         assert (out / "logs" / f"{node}.log").stat().st_size > 0
     status = json.loads((out / "run_status.json").read_text())

@@ -180,7 +180,8 @@ class ControllerNode(Node):
         )
 
     def destroy_node(self) -> None:
-        self.publish_diagnostics()
+        if self.context.ok():  # after Ctrl-C rclpy has already shut the context down
+            self.publish_diagnostics()
         super().destroy_node()
 
 
