@@ -9,6 +9,8 @@ past is dropped. A command without the label is applied as it comes.
 
 from __future__ import annotations
 
+import array
+
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -19,7 +21,8 @@ ANSWERS_PREFIX = "answers_stamp_ns:"
 
 def command_msg(values: np.ndarray, answers_stamp_ns: int | None = None) -> Float64MultiArray:
     msg = Float64MultiArray()
-    msg.data = values.tolist()
+    # an array.array('d') is taken as it is; a list is checked element by element (5x slower)
+    msg.data = array.array("d", np.asarray(values, dtype=float).tobytes())
     if answers_stamp_ns is not None:
         msg.layout.dim = [
             MultiArrayDimension(
@@ -33,7 +36,7 @@ def command_from_msg(msg: Float64MultiArray, size: int) -> np.ndarray:
     values = np.asarray(msg.data, dtype=float)
     if values.shape != (size,):
         raise MessageRejected("command_size", f"{values.size} values, expected {size}")
-    if not np.all(np.isfinite(values)):
+    if not np.isfinite(values).all():
         raise MessageRejected("non_finite", f"command contains {values.tolist()}")
     return values
 

@@ -62,8 +62,46 @@ class JointStateDecoder:
         self._bounds = bounds
         self._last_names: list[str] | None = None
         self._order: np.ndarray | None = None
+        # the bounds as (position, velocity, effort) x joints rows, for the one-pass check
+        self._low = self._high = None
+        if bounds is not None:
+            self._low = np.array([bounds.position_low_rad, -bounds.speed_rad_per_s, -bounds.effort_nm])
+            self._high = np.array([bounds.position_high_rad, bounds.speed_rad_per_s, bounds.effort_nm])
 
     def decode(self, msg: JointState) -> JointSample:
+        """The validated sample, or ``MessageRejected`` naming the first failed check.
+
+        The 1 kHz path: a message with the known names and fields of the right length is
+        checked in one pass over its (fields, joints) array (finite, within the bounds);
+        anything else, or any failure, goes through :meth:`_decode_checked`, which names the
+        check and the field exactly as before (and returns the same sample when all pass).
+        """
+        n = len(self._names)
+        position, velocity, effort = msg.position, msg.velocity, msg.effort
+        with_effort = self._require_effort or len(effort) > 0
+        if (
+            msg.name != self._last_names
+            or len(position) != n
+            or len(velocity) != n
+            or (with_effort and len(effort) != n)
+        ):
+            return self._decode_checked(msg)
+        fields = 3 if with_effort else 2
+        values = np.array((position, velocity, effort)[:fields])[:, self._order]
+        if not np.isfinite(values).all() or (
+            self._low is not None
+            and not ((values >= self._low[:fields]) & (values <= self._high[:fields])).all()
+        ):
+            return self._decode_checked(msg)
+        return JointSample(
+            stamp_ns=nanoseconds_from_time(msg.header.stamp),
+            position=values[0],
+            velocity=values[1],
+            effort=values[2] if with_effort else np.empty(0),
+        )
+
+    def _decode_checked(self, msg: JointState) -> JointSample:
+        """Field by field, each check with its own rejection (the reference path)."""
         names = list(msg.name)
         n = len(self._names)
         if names != self._last_names:
