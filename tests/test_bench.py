@@ -167,3 +167,48 @@ def test_a_valid_state_with_known_names_takes_the_one_pass_path(nominal_robot, m
     monkeypatch.setattr(decoder, "_decode_checked", lambda m: calls.append(m) or original(m))
     sample = decoder.decode(msg)
     assert calls == [] and sample.stamp_ns == 1_000_000_000 and sample.effort.tolist() == [1.0] * 6
+
+
+ISSUE_KEYS = (
+    "sim_step_us_median",
+    "sim_rtf",
+    "controller_tick_us_median",
+    "controller_tick_us_median_by_law",
+    "lockstep_rtf",
+    "realtime_rate_hz",
+    "deadline_miss_ratio",
+    "latency_us_p50",
+    "latency_us_p99",
+    "lmi_solve_s",
+    "bag_write_msgs_per_s",
+    "sim_step_speedup_vs_solve_ivp",
+    "controller_tick_speedup_vs_numpy_by_law",
+)
+
+
+def test_the_benchmark_runs_its_cores_in_a_tiny_configuration_and_writes_every_key(tmp_path):
+    import json
+
+    from fjrc_controller.experiment.bench import main
+
+    assert main(["--quick", "--skip-ros", "--json", str(tmp_path / "bench.json")]) == 0
+    results = json.loads((tmp_path / "bench.json").read_text())
+    assert set(ISSUE_KEYS) <= set(results)
+    assert set(results["controller_tick_us_median_by_law"]) >= {"ct_hinf", "ct_rigid", "pd_gravity"}
+    assert results["sim_step_us_median"] > 0 and results["lmi_solve_s"]["8"] > 0
+    assert results["lockstep_rtf"] is None  # not measured with --skip-ros
+    # the numpy baseline computes the same M, C, G as Pinocchio
+    assert results["baseline_numpy_dynamics_max_relative_deviation"] < 1e-10
+
+
+@pytest.mark.slow
+def test_the_benchmark_runs_the_loops_in_a_tiny_configuration(tmp_path):
+    """Lockstep in-process and over processes, realtime over processes: each gives a number."""
+    import json
+
+    from fjrc_controller.experiment.bench import main
+
+    assert main(["--quick", "--json", str(tmp_path / "bench.json"), "--work", str(tmp_path / "work")]) == 0
+    results = json.loads((tmp_path / "bench.json").read_text())
+    assert results["lockstep_rtf"]["in_process"] > 0 and results["lockstep_rtf"]["processes"] > 0
+    assert results["realtime_window_s"] > 0 and results["realtime_rate_hz"] is not None
