@@ -212,3 +212,28 @@ def test_the_benchmark_runs_the_loops_in_a_tiny_configuration(tmp_path):
     results = json.loads((tmp_path / "bench.json").read_text())
     assert results["lockstep_rtf"]["in_process"] > 0 and results["lockstep_rtf"]["processes"] > 0
     assert results["realtime_window_s"] > 0 and results["realtime_rate_hz"] is not None
+
+
+@pytest.mark.ros
+def test_the_fjrc_executor_delivers_to_callbacks_that_take_message_info(ros_context):
+    """rclpy 7.1.6's EventsExecutor calls them with the message alone (SystemError unadapted)."""
+    from conftest import spin_until
+    from rclpy.node import Node
+    from std_msgs.msg import Bool
+
+    from fjrc_msgs_bridge.node_params import make_executor
+
+    node = Node("test_message_info", context=ros_context)
+    executor = make_executor(ros_context)
+    executor.add_node(node)
+    received = []
+    publisher = node.create_publisher(Bool, "/test_message_info", 10)
+    node.create_subscription(Bool, "/test_message_info", lambda msg, info: received.append((msg, info)), 10)
+    node.create_timer(0.01, lambda: publisher.publish(Bool(data=True)))
+    try:
+        assert spin_until(executor, lambda: len(received) >= 3, timeout_s=10.0)
+        assert received[0][0].data is True and received[0][1] == {}
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import sys
 import time
+import weakref
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, cast
@@ -23,6 +24,7 @@ from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.subscription import Subscription
 from rclpy.task import Future
 
 from fjrc_sim.config import ParameterError, config_dir
@@ -46,7 +48,8 @@ class _EventsLoop:
     handler runs in the first callback or when the slice returns), an exception raised in a
     callback (``NodeStop``) ends :meth:`spin` and reaches the caller after the executor has
     logged it. An event still queued for an entity destroyed before the executor saw it go
-    raises ``InvalidHandle``; it is dropped, as rclpy's own executors do.
+    raises ``InvalidHandle``; it is dropped, as rclpy's own executors do. Subscription
+    callbacks that take message info are adapted (:meth:`_adapt_callbacks`).
     """
 
     SLICE_S = 0.1  # longest wait for a shutdown that comes without a callback
@@ -57,7 +60,35 @@ class _EventsLoop:
         self._never = Future()
 
     def add_node(self, node: Node) -> bool:
-        return self._executor.add_node(node)
+        added = self._executor.add_node(node)
+        # the node wakes this wrapper, not the C++ executor, when it gains an entity, so that
+        # a new subscription is adapted (_adapt_callbacks) before its first message
+        node._Node__executor_weakref = weakref.ref(self)
+        self._adapt_callbacks(node)
+        return added
+
+    def wake(self) -> None:
+        for node in self._executor.get_nodes():
+            self._adapt_callbacks(node)
+        self._executor.wake()
+
+    @staticmethod
+    def _adapt_callbacks(node: Node) -> None:
+        """rclpy 7.1.6's EventsExecutor calls every subscription callback with the message alone
+        (a ``(msg, info)`` one then fails with a SystemError): such a callback gets a shim that
+        passes an empty info dict, as no message info is to be had from this executor."""
+        for subscription in node.subscriptions:
+            callback = subscription.callback
+            if subscription._callback_type is not Subscription.CallbackType.WithMessageInfo or hasattr(
+                callback, "unpacks_message_info"
+            ):
+                continue
+
+            def with_info(msg: Any, callback: Callable = callback) -> None:
+                callback(msg, {})
+
+            with_info.unpacks_message_info = True
+            subscription.callback = with_info
 
     def remove_node(self, node: Node) -> None:
         self._executor.remove_node(node)
