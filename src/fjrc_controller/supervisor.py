@@ -168,8 +168,12 @@ class Supervisor:
                 self.law.reset()
         self.mode = Mode.TRACKING
         self._hold_q = None
-        desired = self._desired_table.at(t_ref) if self._desired_table is not None else None
-        tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, self.config.control_period_s, desired=desired)
+        dt = self.config.control_period_s
+        if self._desired_table is None:
+            tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, dt)
+        else:
+            desired = self._desired_table.at(t_ref)
+            tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, dt, desired=desired)
         return TickResult(tau, Mode.TRACKING, internals, event)
 
     def hold_after_fault(self, q: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray) -> TickResult:
