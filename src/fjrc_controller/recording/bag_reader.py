@@ -2,7 +2,9 @@
 
 A bag whose recorder was killed has no summary or footer. The seeking reader then
 fails, and the records are streamed from the start instead: every complete chunk is
-returned, and ``BagContents.damage`` says where and why reading stopped.
+returned, and ``BagContents.damage`` says exactly what is missing: the file size, the byte
+up to which records are complete, how many bytes after it are a cut-off record, the
+messages recovered per topic and their time span, and whether ``metadata.yaml`` exists.
 """
 
 from __future__ import annotations
@@ -77,27 +79,60 @@ def read_bag(path: str | Path) -> BagContents:
                 raise McapError("no summary section")
             for schema, channel, message in reader.iter_messages(log_time_order=True):
                 collect(schema, channel, message)
-        except (McapError, EOFError, ValueError, OSError) as error:
+        except (McapError, EOFError, ValueError, OSError):
             messages.clear()
             stream.seek(0)
-            damage = _stream_until_damage(NonSeekingReader(stream), collect)
-            if damage is None:
-                damage = f"file has no index ({error}); read sequentially"
+            cut, good_bytes = _stream_until_damage(NonSeekingReader(stream), stream, collect)
+            damage = _describe_damage(file, cut, good_bytes, messages)
     if not messages and damage is not None and not types:
         raise BagError(f"{file}: no complete message could be read ({damage})")
     messages.sort(key=lambda m: m.log_time_ns)
     return BagContents(file, messages, types, qos, damage)
 
 
-def _stream_until_damage(reader: NonSeekingReader, collect) -> str | None:
+def _stream_until_damage(reader: NonSeekingReader, stream, collect) -> tuple[Exception | None, int]:
+    """Collect messages until the stream ends or breaks: (the error at the cut or None, the
+    offset up to which records were read whole)."""
     iterator: Iterator = reader.iter_messages(log_time_order=False)
-    count = 0
+    good_bytes = 0
     while True:
         try:
             schema, channel, message = next(iterator)
         except StopIteration:
-            return None
+            return None, stream.tell()
         except Exception as error:  # the mcap stream reader raises several kinds at a cut
-            return f"truncated or damaged after {count} complete messages ({type(error).__name__}: {error})"
+            return error, good_bytes
         collect(schema, channel, message)
-        count += 1
+        good_bytes = stream.tell()  # a chunk is read whole before its messages come out
+
+
+def _describe_damage(
+    file: Path,
+    cut: Exception | None,
+    good_bytes: int,
+    messages: list[RecordedMessage],
+) -> str:
+    size = file.stat().st_size
+    metadata = file.parent / "metadata.yaml"
+    parts = [
+        f"{file.name} is truncated, the recorder did not finish it (no summary and footer; "
+        f"{'metadata.yaml present' if metadata.is_file() else 'no metadata.yaml'})"
+    ]
+    if cut is None:
+        parts.append(f"all {size} bytes are complete records")
+    else:
+        parts.append(
+            f"records are complete up to byte {good_bytes} of {size}; the last {size - good_bytes} "
+            f"bytes are a cut-off record and are lost ({type(cut).__name__}: {cut})"
+        )
+    if messages:
+        counts: dict[str, int] = {}
+        for m in messages:
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+        first, last = min(m.log_time_ns for m in messages), max(m.log_time_ns for m in messages)
+        per_topic = ", ".join(f"{topic} {n}" for topic, n in sorted(counts.items()))
+        span_s = (last - first) * 1e-9
+        parts.append(f"recovered {len(messages)} messages ({per_topic}) received over {span_s:.3f} s")
+    else:
+        parts.append("no complete message")
+    return "; ".join(parts)

@@ -107,6 +107,11 @@ class BagWriter:
         self._first_ns = min(self._first_ns, log_time_ns)
         self._last_ns = max(self._last_ns, log_time_ns)
 
+    def flush(self) -> None:
+        """Close the chunk in progress and write it to the file: what a SIGKILL after this leaves readable."""
+        if not self._finished:
+            self._writer.flush()
+
     def _metadata(self) -> dict[str, Any]:
         start = self._first_ns or 0
         duration = max(0, self._last_ns - start)

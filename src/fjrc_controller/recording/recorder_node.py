@@ -4,28 +4,44 @@ Subscriptions are raw (the CDR bytes go to the file untouched). Topics are disco
 on a short wall timer, so topics that appear later (``/rosout`` of a late node, say)
 are recorded too; each subscription copies the durability and reliability its
 publishers offer, so transient-local topics (the trajectory) arrive even when they
-were published before the recorder subscribed. Messages are stamped with the wall
-time of receipt, as ``ros2 bag record`` does. The bag is finished when the node is
-destroyed: on Ctrl-C, SIGTERM, or the end of the run.
+were published before the recorder subscribed. Messages are stamped with the wall time the
+recorder takes them (rclpy 7.1.6's EventsExecutor cannot hand message info, with DDS's receive
+time, to a callback): under load that lags the receipt, so order by the messages' own stamps.
+Subscriptions keep all history: a burst that outruns the writer waits in DDS instead of
+overwriting older messages.
+
+Nothing received is lost on a normal stop. ``fjrc-record`` handles SIGINT and SIGTERM itself
+(rclpy's handlers would shut the context down under it): the signal ends the spin, then
+``destroy_node`` takes every message still queued in the subscriptions (received by DDS, not
+yet handed to a callback), writes them, and finishes the bag. The bag is also flushed (chunk
+closed, file written) every ``flush_period_s`` of wall time, so a SIGKILL loses at most that
+last stretch: the rest stays readable (``bag_reader``, ``fjrc-replay``).
 """
 
 from __future__ import annotations
 
+import signal
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from fjrc_controller.recording.bag_writer import BagWriter, qos_profile_dict
 from fjrc_controller.recording.schema import message_class
-from fjrc_msgs_bridge.node_params import node_parameters, run_node
-from fjrc_sim.config import ParameterReader
+from fjrc_msgs_bridge.node_params import make_executor, node_parameters, with_default_parameter_files
+from fjrc_sim.config import ParameterError, ParameterReader
 
 # Created by every ROS 2 node; nobody needs it in a run recording.
 _IGNORED = frozenset({"/parameter_events"})
+_SPIN_SLICE_S = 0.05  # the longest a stop signal waits to be noticed
+_DRAIN_LIMIT_S = 5.0  # publishers may go on sending while we drain: stop after this long
 
 
 class RecorderNode(Node):
@@ -35,11 +51,14 @@ class RecorderNode(Node):
         bag_path = Path(read.string("bag_path"))
         self._only = set(read.string_list("topics", default=[]))
         discovery_period_s = read.number("discovery_period_s", positive=True)
+        flush_period_s = read.number("flush_period_s", default=1.0, positive=True)
         read.reject_unknown(["robot."])
         self.bag = BagWriter(bag_path)
         self._subscribed: dict[str, object] = {}
         self._discover()
-        self.create_timer(discovery_period_s, self._discover, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(discovery_period_s, self._discover, clock=steady)
+        self.create_timer(flush_period_s, self.bag.flush, clock=steady)
         self.get_logger().info(f"recording to {self.bag.mcap_path}")
 
     @property
@@ -56,7 +75,7 @@ class RecorderNode(Node):
             reliable = all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in publishers)
             latched = all(p.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in publishers)
             qos = QoSProfile(
-                depth=1000,
+                history=HistoryPolicy.KEEP_ALL,
                 reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
             )
@@ -73,12 +92,56 @@ class RecorderNode(Node):
 
         return on_message
 
+    def drain(self) -> int:
+        """Write every message already received but not yet handed to a callback; returns how many."""
+        drained = 0
+        deadline = time.monotonic() + _DRAIN_LIMIT_S
+        for topic, subscription in self._subscribed.items():
+            while time.monotonic() < deadline:
+                with subscription.handle:
+                    taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                if taken is None:
+                    break
+                data, info = taken
+                received_ns = info.get("received_timestamp") or time.time_ns()
+                self.bag.write(topic, data, received_ns, info.get("source_timestamp"))
+                drained += 1
+        return drained
+
     def destroy_node(self) -> None:
+        drained = self.drain() if self.context.ok() else 0
         self.bag.finish()
         counts = ", ".join(f"{name} {count}" for name, count in sorted(self.bag.message_counts.items()))
-        self.get_logger().info(f"bag finished: {self.bag.directory} ({counts})")
+        self.get_logger().info(
+            f"bag finished: {self.bag.directory} ({counts}; {drained} taken from the queues at the end)"
+        )
         super().destroy_node()
 
 
-def main() -> int:
-    return run_node(RecorderNode, ["recorder.yaml"])
+def main(argv: Sequence[str] | None = None) -> int:
+    """``fjrc-record``: record until SIGINT or SIGTERM, then drain and finish the bag (module docstring)."""
+    args = with_default_parameter_files(sys.argv if argv is None else argv, ["recorder.yaml"])
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+    previous = {
+        sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    node = None
+    try:
+        node = RecorderNode()
+        executor = make_executor()
+        executor.add_node(node)
+        never = Future()
+        while not stop:
+            executor.spin_until_future_complete(never, timeout_sec=_SPIN_SLICE_S)
+        return 0
+    except ParameterError as error:
+        print(f"[fatal] invalid configuration: {error}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

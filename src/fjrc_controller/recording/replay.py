@@ -4,7 +4,8 @@ Like ``ros2 bag play``: messages go out raw (the recorded CDR bytes), paced by t
 recorded receive times divided by ``--rate``, /clock included, each topic with the QoS
 its publishers offered during the recording. ``--topics`` selects, ``--start`` and
 ``--duration`` cut (seconds from the bag's first message), ``--loop`` repeats. A
-truncated bag replays its complete part and says what is missing.
+truncated bag replays its complete part and says what is missing. ``--check`` only says
+what the bag holds and what is damaged (exit code 1 if anything is), without ROS.
 """
 
 from __future__ import annotations
@@ -83,6 +84,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--start", type=float, default=0.0, help="skip this many seconds of the bag")
     parser.add_argument("--duration", type=float, help="play this many seconds of the bag")
     parser.add_argument("--delay", type=float, default=0.5, help="wall seconds to wait for discovery first")
+    parser.add_argument(
+        "--check", action="store_true", help="report contents and damage, then exit (1: damaged)"
+    )
     args, ros_args = parser.parse_known_args(argv)
     if args.rate <= 0.0:
         parser.error("--rate must be > 0")
@@ -91,6 +95,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BagError as error:
         print(f"fjrc-replay: {error}", file=sys.stderr)
         return 1
+    if args.check:
+        counts: dict[str, int] = {}
+        for m in bag.messages:
+            counts[m.topic] = counts.get(m.topic, 0) + 1
+        per_topic = ", ".join(f"{topic} {n}" for topic, n in sorted(counts.items()))
+        print(f"fjrc-replay: {bag.path}: {len(bag.messages)} messages ({per_topic})")
+        print(f"fjrc-replay: damaged: {bag.damage}" if bag.damage else "fjrc-replay: complete")
+        return 1 if bag.damage else 0
     if bag.damage:
         print(f"fjrc-replay: warning: {bag.damage}; replaying the {len(bag.messages)} complete messages", file=sys.stderr)
     unknown = sorted(set(args.topics or []) - set(bag.topic_types))
