@@ -9,8 +9,6 @@ past is dropped. A command without the label is applied as it comes.
 
 from __future__ import annotations
 
-import array
-
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -21,8 +19,7 @@ ANSWERS_PREFIX = "answers_stamp_ns:"
 
 def command_msg(values: np.ndarray, answers_stamp_ns: int | None = None) -> Float64MultiArray:
     msg = Float64MultiArray()
-    # an array.array('d') is taken as it is; a list is checked element by element (5x slower)
-    msg.data = array.array("d", np.asarray(values, dtype=float).tobytes())
+    msg.data = values.tolist()
     if answers_stamp_ns is not None:
         msg.layout.dim = [
             MultiArrayDimension(
