@@ -6,26 +6,49 @@ The helpers at the top are shared with test_fuzz_messages.py and test_bad_config
 
 from __future__ import annotations
 
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 from conftest import spin_until
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from test_recording import read_with_rosbags
 from trajectory_msgs.msg import JointTrajectory
 
+from fjrc_controller.experiment.run import NODES, plan_run
+from fjrc_controller.experiment.run import main as run_main
+from fjrc_controller.laws import law_from_parameters
 from fjrc_controller.node import LATCHED, STATE_QOS, ControllerNode
+from fjrc_controller.recording.bag_reader import BagError, read_bag
+from fjrc_controller.recording.recorder_node import RecorderNode
 from fjrc_controller.reference import SplineReference
 from fjrc_controller.supervisor import Mode, Supervisor, SupervisorConfig
-from fjrc_msgs_bridge.joint_state import JointSample, JointStateDecoder
+from fjrc_controller.trajectory import plan_from_files
+from fjrc_msgs_bridge.commands import answered_stamp_ns
+from fjrc_msgs_bridge.diagnostics import counters_from_msg
+from fjrc_msgs_bridge.joint_state import JointSample, JointStateDecoder, joint_state_msg
+from fjrc_msgs_bridge.stamps import nanoseconds_from_time
 from fjrc_msgs_bridge.trajectory import trajectory_msg
-from fjrc_sim.config import config_dir, load_parameter_files
+from fjrc_sim.config import ParameterReader, config_dir, load_parameter_files
 from fjrc_sim.node import SimulatorNode
 from fjrc_sim.plant import FlexibleJointPlant
+from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
+from fjrc_sim.simulator import Simulator
 
 CONTROLLER_FILES = ("robot.yaml", "lmi.yaml", "controller.yaml")
 
@@ -186,7 +209,9 @@ def test_a_reference_away_from_the_arm_is_held_not_tracked(nominal_robot):
     # while tracking, a new reference that is far from the arm now is refused and tracking goes on
     refusal = supervisor.set_reference(0.0, far)
     assert "refused: it is 0.300 rad from the arm on joint 3" in refusal
-    assert supervisor.update(3e-3, q0, at_rest.v, at_rest.theta, at_rest.theta_dot, 3e-3).mode is Mode.TRACKING
+    assert (
+        supervisor.update(3e-3, q0, at_rest.v, at_rest.theta, at_rest.theta_dot, 3e-3).mode is Mode.TRACKING
+    )
     assert supervisor.set_reference(0.0, small_move(q0)) is None  # a near one replaces the current one
     # time goes back (simulator restarted) while the arm is elsewhere: the re-anchored start is checked too
     moved = q0 + 2 * MOVE_RAD  # 0.1 rad from the start on joints 1, 2 and 6
@@ -268,7 +293,8 @@ def test_lockstep_loop_resumes_when_the_controller_is_replaced(ros_context, tmp_
     tracking = steps[10 : stalled_at - 2].max(axis=0)
     limit = sim.sim.robot.description.drives.torque_limit_nm
     print(
-        f"lockstep hand-over: torque step {np.round(handover, 2).tolist()} Nm (tracking {np.round(tracking, 2).tolist()})"
+        f"lockstep hand-over: torque step {np.round(handover, 2).tolist()} Nm "
+        f"(tracking {np.round(tracking, 2).tolist()})"
     )
     assert np.all(handover <= np.maximum(2.0 * tracking, 1e-3 * limit))
 
@@ -333,3 +359,535 @@ def test_lost_commands_in_lockstep_cost_wall_time_only(ros_context, tmp_path, ri
     for a, b in zip(lossy, lossless):
         np.testing.assert_array_equal(a.position, b.position)
         np.testing.assert_array_equal(a.velocity, b.velocity)
+
+
+# -- processes: shared pieces -------------------------------------------------------------------
+BIN = Path(sys.executable).parent
+
+
+def start(executable: str, args: list[str], log: Path) -> subprocess.Popen:
+    """A console script of the project in its own session (signals reach only it), output to ``log``."""
+    with log.open("w") as out:
+        return subprocess.Popen(
+            [str(BIN / executable), *args], stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+        )
+
+
+def children(process: subprocess.Popen) -> list[int]:
+    path = Path(f"/proc/{process.pid}/task/{process.pid}/children")
+    return [int(pid) for pid in path.read_text().split()] if path.exists() else []
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    status = Path(f"/proc/{pid}/stat")
+    return status.exists() and status.read_text().split()[2] != "Z"
+
+
+def kill_all(pids: list[int]) -> None:
+    for pid in pids:
+        if alive(pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+def wait_for_text(path: Path, text: str, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.is_file() and text in path.read_text(errors="replace"):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+class Probe(Node):
+    """Watches sim time (/clock) and counts commands from another process."""
+
+    def __init__(self, context) -> None:
+        super().__init__("test_probe", context=context)
+        self.sim_time_ns = 0
+        self.commands = 0
+        self.create_subscription(Clock, "/clock", self._on_clock, 10)
+        self.create_subscription(
+            Float64MultiArray, "/effort_controller/commands", self._on_command, STATE_QOS
+        )
+
+    def _on_clock(self, msg: Clock) -> None:
+        self.sim_time_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+
+    def _on_command(self, _msg: Float64MultiArray) -> None:
+        self.commands += 1
+
+
+def decoded(bag, topic: str, message_type) -> list:
+    return [deserialize_message(m.data, message_type) for m in bag.of_topic(topic)]
+
+
+def check_complete_lockstep_record(bag) -> tuple[list[int], dict[int, int]]:
+    """Every state from 0 to the last is in the bag, and for every state the simulator advanced
+    from, the command that answered it: nothing the nodes exchanged is missing.
+    Returns the state stamps and {answered stamp: commands} ."""
+    stamps = sorted(
+        {nanoseconds_from_time(m.header.stamp) for m in decoded(bag, "/joint_states", JointState)}
+    )
+    assert stamps[0] == 0 and np.all(np.diff(stamps) == 1_000_000)
+    answered: dict[int, int] = {}
+    for msg in decoded(bag, "/effort_controller/commands", Float64MultiArray):
+        stamp = answered_stamp_ns(msg)
+        answered[stamp] = answered.get(stamp, 0) + 1
+    missing = [s for s in stamps[:-1] if s not in answered]
+    assert not missing, f"no command in the bag for the states at {missing[:5]} ns"
+    return stamps, answered
+
+
+# -- recording under signals ----------------------------------------------------------------------
+BURST = 3000
+
+
+def recorder_args(bag_dir: Path, *extra: str) -> list[str]:
+    return ["--ros-args", "-p", f"bag_path:={bag_dir}", "-p", "discovery_period_s:=0.05", *extra]
+
+
+@pytest.fixture()
+def talker(ros_context):
+    """(executor, publisher of /joint_states deep enough for a whole burst)."""
+    node = Node("test_talker", context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    yield executor, node.create_publisher(JointState, "/joint_states", QoSProfile(depth=BURST))
+    executor.remove_node(node)
+    node.destroy_node()
+    executor.shutdown()
+
+
+def publish_burst(publisher, first: int, count: int) -> None:
+    """``count`` states as fast as possible, numbered by position[0]; returns once the recorder
+    has acknowledged all of them (they are in its DDS queue: received)."""
+    for i in range(first, first + count):
+        publisher.publish(joint_state_msg(i * 1e-3, NAMES, np.full(6, float(i)), np.zeros(6), np.zeros(6)))
+    assert publisher.wait_for_all_acked(Duration(seconds=30))
+
+
+@pytest.mark.ros
+def test_the_recorder_writes_what_is_still_queued_when_it_is_destroyed(ros_context, tmp_path, talker):
+    """Messages DDS has received but no callback has taken yet are drained into the bag at the end."""
+    executor, publisher = talker
+    recorder = RecorderNode(
+        context=ros_context, cli_args=recorder_args(tmp_path / "bag", "-p", "flush_period_s:=10.0")
+    )
+    executor.add_node(recorder)
+    try:
+        assert spin_until(executor, lambda: publisher.get_subscription_count() > 0)
+        publish_burst(publisher, 0, 500)  # acknowledged, and the executor is not spun: all queued
+        assert recorder.bag.message_counts.get("/joint_states", 0) == 0
+        assert recorder.drain() >= 500  # and whatever else was queued (/rosout)
+    finally:
+        executor.remove_node(recorder)
+        recorder.destroy_node()
+    states = read_with_rosbags(tmp_path / "bag")["/joint_states"]
+    assert [m.position[0] for m in states] == [float(i) for i in range(500)]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_stopped_recorder_keeps_every_message_it_received(tmp_path, talker, stop_signal):
+    executor, publisher = talker
+    bag_dir = tmp_path / "bag"
+    recorder = start("fjrc-record", recorder_args(bag_dir), tmp_path / "recorder.log")
+    try:
+        assert spin_until(executor, lambda: publisher.get_subscription_count() > 0, timeout_s=60.0)
+        publish_burst(publisher, 0, BURST)
+        recorder.send_signal(stop_signal)  # at once: part of the burst is still queued, not yet written
+        assert recorder.wait(timeout=30) == 0
+    finally:
+        kill_all([recorder.pid])
+    states = read_with_rosbags(bag_dir)["/joint_states"]  # an independent reader, through metadata.yaml
+    assert [m.position[0] for m in states] == [float(i) for i in range(BURST)]
+    print((tmp_path / "recorder.log").read_text().strip().splitlines()[-1])
+
+
+@pytest.mark.ros
+def test_a_killed_recorder_leaves_its_flushed_part_readable_and_replay_says_what_is_lost(tmp_path, talker):
+    executor, publisher = talker
+    bag_dir = tmp_path / "bag"
+    recorder = start(
+        "fjrc-record", recorder_args(bag_dir, "-p", "flush_period_s:=0.2"), tmp_path / "recorder.log"
+    )
+
+    def readable() -> int:
+        try:
+            return len(read_bag(bag_dir).of_topic("/joint_states"))
+        except BagError:
+            return 0
+
+    try:
+        assert spin_until(executor, lambda: publisher.get_subscription_count() > 0, timeout_s=60.0)
+        publish_burst(publisher, 0, BURST)
+        assert spin_until(executor, lambda: readable() == BURST, timeout_s=30.0)  # flushed on the timer
+        publish_burst(publisher, BURST, 50)  # received, perhaps not yet flushed
+        recorder.send_signal(signal.SIGKILL)
+        recorder.wait(timeout=30)
+    finally:
+        kill_all([recorder.pid])
+    bag = read_bag(bag_dir)
+    positions = [deserialize_message(m.data, JointState).position[0] for m in bag.of_topic("/joint_states")]
+    assert BURST <= len(positions) <= BURST + 50 and positions == [float(i) for i in range(len(positions))]
+    assert bag.damage is not None and "no metadata.yaml" in bag.damage
+    check = subprocess.run(
+        [str(BIN / "fjrc-replay"), str(bag_dir), "--check"], capture_output=True, text=True, timeout=60
+    )
+    assert check.returncode == 1
+    assert "truncated" in check.stdout and f"/joint_states {len(positions)}" in check.stdout
+    print(check.stdout.strip())
+
+
+# -- fjrc-run under signals ----------------------------------------------------------------------
+def interrupt_a_run(tmp_path, ros_context, stop_signal) -> tuple[int, Path, list[int]]:
+    """Start ``fjrc-run`` (processes, lockstep), let it run 1.5 s of sim time, send it ``stop_signal``;
+    returns (exit code, bag directory, the pids of its nodes)."""
+    probe = Probe(ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(probe)
+    out = tmp_path / "run"
+    run = start("fjrc-run", ["--out", str(out), "--duration", "60", "--no-report"], tmp_path / "run.log")
+    nodes: list[int] = []
+    try:
+        assert spin_until(executor, lambda: probe.sim_time_ns >= 1_500_000_000, timeout_s=120.0)
+        nodes = children(run)
+        run.send_signal(stop_signal)
+        code = run.wait(timeout=60)
+        deadline = time.monotonic() + 10.0  # its nodes stop in well under a second each
+        while any(alive(pid) for pid in nodes) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        return code, out / "bag", nodes
+    finally:
+        kill_all([run.pid])
+        executor.remove_node(probe)
+        probe.destroy_node()
+        executor.shutdown()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_an_interrupted_run_leaves_a_finished_bag_with_everything_exchanged(tmp_path, ros_context):
+    code, bag_dir, nodes = interrupt_a_run(tmp_path, ros_context, signal.SIGINT)
+    try:
+        assert len(nodes) == 4 and not any(alive(pid) for pid in nodes)
+    finally:
+        kill_all(nodes)
+    assert code != 0  # interrupted, not finished
+    bag = read_bag(bag_dir)
+    assert bag.damage is None and (bag_dir / "metadata.yaml").is_file()
+    stamps, answered = check_complete_lockstep_record(bag)
+    assert stamps[-1] >= 1_500_000_000
+    print(f"interrupted run: {len(stamps)} states, {sum(answered.values())} commands, all in the bag")
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="fjrc-run has no SIGTERM handler: it dies at once and its nodes (own sessions) run on, "
+    "the recorder never finishing the bag (fix in experiment/run.py, reported to the lead)",
+)
+def test_a_terminated_run_stops_its_nodes_and_finishes_the_bag(tmp_path, ros_context):
+    _, bag_dir, nodes = interrupt_a_run(tmp_path, ros_context, signal.SIGTERM)
+    try:
+        assert len(nodes) == 4 and not any(alive(pid) for pid in nodes)
+    finally:
+        kill_all(nodes)
+    bag = read_bag(bag_dir)
+    assert bag.damage is None
+    check_complete_lockstep_record(bag)
+
+
+# -- a loop driven unstable ------------------------------------------------------------------------
+@pytest.mark.ros
+def test_a_loop_driven_unstable_stops_with_a_clear_error_and_a_bag_of_everything_before(tmp_path, capfd):
+    """pd_gravity with a motor stiffness 125x the tuned one: the divergence check stops the run
+    before any number turns non-finite, and the bag holds every state and command up to it."""
+    scenario = tmp_path / "too_stiff.yaml"
+    scenario.write_text(
+        yaml.safe_dump(
+            {
+                "fjrc_controller": {
+                    "ros__parameters": {"law": "pd_gravity", "pd_gravity": {"stiffness_nm_per_rad": 1.0e9}}
+                }
+            }
+        )
+    )
+    out = tmp_path / "run"
+    code = run_main(
+        ["--in-process", "--scenario", str(scenario), "--out", str(out), "--duration", "5", "--no-report"]
+    )
+    err = capfd.readouterr().err
+    assert code == 1 and "simulation diverged" in err and "outside" in err
+    status = json.loads((out / "run_status.json").read_text())
+    assert status["diverged"] is True
+    bag = read_bag(out / "bag")
+    assert bag.damage is None
+    stamps, _ = check_complete_lockstep_record(bag)
+    diverged_at_ms = float(err.split("t = ")[1].split(" s")[0]) * 1000
+    assert stamps[-1] == round(diverged_at_ms - 1) * 1_000_000  # the last good state is the last one recorded
+    states = decoded(bag, "/joint_states", JointState) + decoded(bag, "/motor_states", JointState)
+    assert all(np.all(np.isfinite([*m.position, *m.velocity, *m.effort])) for m in states)
+    reports = [
+        counters
+        for msg in decoded(bag, "/diagnostics", DiagnosticArray)
+        for status in msg.status
+        if status.name == "fjrc_sim" and status.level == DiagnosticStatus.ERROR
+        for counters in [status.message]
+    ]
+    assert reports and "diverged" in reports[-1]
+    reason = next(line for line in err.splitlines() if line.startswith("fjrc-run: simulation diverged"))
+    print(f"unstable loop: {reason}; {len(stamps)} states in the bag")
+
+
+# -- the controller process killed mid-run and restarted ---------------------------------------------
+class RunProbe(Probe):
+    """Probe that also knows the reference's start and counts /clock messages with a repeated stamp."""
+
+    def __init__(self, context) -> None:
+        super().__init__(context)
+        self.reference_start_ns: int | None = None
+        self.repeated_clock = 0
+        self.create_subscription(
+            JointTrajectory, "/effort_controller/joint_trajectory", self._on_reference, LATCHED
+        )
+
+    def recorded(self, topic: str) -> bool:
+        return any(info.node_name == "fjrc_recorder" for info in self.get_subscriptions_info_by_topic(topic))
+
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        self.reference_start_ns = nanoseconds_from_time(msg.header.stamp)
+
+    def _on_clock(self, msg: Clock) -> None:
+        stamp = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+        self.repeated_clock += stamp == self.sim_time_ns
+        self.sim_time_ns = stamp
+
+
+# Across processes a command lands one or two periods after its state. The configured hold
+# (the pd_gravity gains) has no margin for that: with one period of delay it oscillates, with two
+# it diverges in 0.3 s (core check, reported). Realtime runs here hold with 40x softer gains.
+REALTIME_HOLD = {
+    "stiffness_nm_per_rad": [2.0e5, 2.0e5, 1.0e5, 1.0e4, 1.0e4, 5.0e3],
+    "damping_nm_s_per_rad": [4.0e3, 4.0e3, 2.0e3, 2.0e2, 2.0e2, 1.0e2],
+}
+
+
+def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> dict:
+    """A process run (recorder, simulator in ``mode``, controller, and in lockstep the trajectory
+    node); the controller is SIGKILLed (lockstep: 1.5 s into the motion; realtime: holding, 1.5 s
+    in) and started again. Returns the bag, wall times (ns) of the kill and of the restart, the
+    restarted controller's log and the torque limits.
+
+    Realtime runs go without a reference: four processes on this 2-core machine got the
+    controller to 50-80 commands/s with ct_hinf (90 % deadline misses, the simulator's own
+    counters), so a moving realtime loop is tested in-process instead."""
+    plan = plan_run("nominal", None, tmp_path / "run", 60.0)
+    overrides = tmp_path / "fault_overrides.yaml"
+    blocks = {"fjrc_sim": {"ros__parameters": {"mode": mode, "diagnostics_period_s": 0.1}}}
+    if mode == "realtime":
+        blocks["fjrc_controller"] = {"ros__parameters": {"hold": REALTIME_HOLD}}
+    overrides.write_text(yaml.safe_dump(blocks))
+    args = {spec.name: [*plan.ros_args(spec), "--params-file", str(overrides)] for spec in NODES}
+    executables = {spec.name: spec.executable for spec in NODES}
+    logs = {name: tmp_path / f"{name}.log" for name in args}
+    probe = RunProbe(ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(probe)
+    processes: dict[str, subprocess.Popen] = {}
+
+    def launch(name: str, log: Path | None = None) -> None:
+        processes[name] = start(executables[name], args[name], log or logs[name])
+
+    try:
+        launch("fjrc_recorder")
+        assert wait_for_text(logs["fjrc_recorder"], "recording to", 60.0)
+        for name in ("fjrc_sim", "fjrc_controller") + (("fjrc_trajectory",) if mode == "lockstep" else ()):
+            launch(name)
+        if mode == "lockstep":
+            assert spin_until(
+                executor,
+                lambda: (
+                    probe.reference_start_ns is not None
+                    and probe.sim_time_ns > probe.reference_start_ns + 1_500_000_000
+                ),
+                timeout_s=120.0,
+            )
+        else:  # the recorder may find the controller's topic late: count from when it has
+            assert spin_until(executor, lambda: probe.recorded("/effort_controller/commands"), timeout_s=60.0)
+            counted = probe.commands
+            assert spin_until(executor, lambda: probe.commands > counted + 1000, timeout_s=120.0)
+        killed_ns = time.time_ns()
+        processes["fjrc_controller"].send_signal(signal.SIGKILL)
+        processes["fjrc_controller"].wait(timeout=10)
+        if mode == "realtime":  # the drives hold the arm
+            at_kill = probe.sim_time_ns
+            assert spin_until(executor, lambda: probe.sim_time_ns > at_kill + 500_000_000, timeout_s=30.0)
+        else:  # the loop stalls and the simulator re-publishes its state
+            repeated = probe.repeated_clock
+            assert spin_until(executor, lambda: probe.repeated_clock >= repeated + 3, timeout_s=30.0)
+        restarted_ns = time.time_ns()
+        commands_before = probe.commands
+        launch("fjrc_controller", tmp_path / "fjrc_controller_restarted.log")
+        assert spin_until(executor, lambda: probe.commands > commands_before + 500, timeout_s=120.0)
+    finally:
+        for name in ("fjrc_controller", "fjrc_trajectory", "fjrc_sim", "fjrc_recorder"):
+            if name in processes and processes[name].poll() is None:
+                processes[name].send_signal(signal.SIGINT)
+                try:
+                    processes[name].wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    processes[name].kill()
+        executor.remove_node(probe)
+        probe.destroy_node()
+        executor.shutdown()
+    return {
+        "bag": read_bag(plan.bag_dir),
+        "killed_ns": killed_ns,
+        "restarted_ns": restarted_ns,
+        "restarted_log": (tmp_path / "fjrc_controller_restarted.log").read_text(errors="replace"),
+        "limit": np.asarray(
+            load_parameter_files([config_dir() / "robot.yaml"], "x")["robot.drives.torque_limit_nm"]
+        ),
+    }
+
+
+def applied_torques(bag) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(state stamps ns, wall receipt ns, applied torque (N, 6)) per distinct motor state."""
+    by_stamp = {}
+    for m in bag.of_topic("/motor_states"):
+        msg = deserialize_message(m.data, JointState)
+        by_stamp.setdefault(nanoseconds_from_time(msg.header.stamp), (m.log_time_ns, np.array(msg.effort)))
+    stamps = np.array(sorted(by_stamp))
+    return stamps, np.array([by_stamp[s][0] for s in stamps]), np.array([by_stamp[s][1] for s in stamps])
+
+
+def commands_in(bag) -> list[tuple[int, np.ndarray]]:
+    return [
+        (m.log_time_ns, np.array(deserialize_message(m.data, Float64MultiArray).data))
+        for m in bag.of_topic("/effort_controller/commands")
+    ]
+
+
+def split_at_restart(bag) -> tuple[np.ndarray, np.ndarray]:
+    """(last command of the killed controller (6,), all commands of the restarted one (M, 6)): the
+    answered stamps jump forward where the simulator ran on without a controller (log times are
+    when the recorder took a message, which may lag)."""
+    commands = decoded(bag, "/effort_controller/commands", Float64MultiArray)
+    stamps = np.array([answered_stamp_ns(m) for m in commands])
+    gap = int(np.argmax(np.diff(stamps)))
+    return np.array(commands[gap].data), np.array([m.data for m in commands[gap + 1 :]])
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_realtime_controller_killed_the_drives_hold_and_a_restart_takes_over_smoothly(tmp_path, ros_context):
+    result = kill_and_restart_the_controller(tmp_path, ros_context, "realtime")
+    bag, limit = result["bag"], result["limit"]
+    assert bag.damage is None
+    stamps, _, effort = applied_torques(bag)
+    last_before, restarted = split_at_restart(bag)
+    # the simulator applies the last command (zero-order hold) until its timeout, then holds the motors
+    held = np.flatnonzero(np.all(effort == np.clip(last_before, -limit, limit), axis=1))
+    onset = held[-1] + 1
+    # the first state the drives applied a command of the restarted controller to
+    restarted_applied = {np.clip(c, -limit, limit).tobytes() for c in restarted}
+    pickup = next(i for i in range(onset, len(effort)) if effort[i].tobytes() in restarted_applied)
+    counters = {}
+    for msg in decoded(bag, "/diagnostics", DiagnosticArray):
+        counters.update(counters_from_msg(msg))
+    assert counters["fjrc_sim"]["command_timeouts"] >= 1
+    steps = np.abs(np.diff(effort, axis=0)) / limit
+    print(
+        f"realtime kill (processes): the last command held for {held.size} periods, then the drives' hold "
+        f"(timeout 50 ms of wall time; the simulator ticked at "
+        f"{counters['fjrc_sim'].get('tick_rate_hz', 1000):.0f} Hz); "
+        f"largest torque step at the hold onset {np.abs(effort[onset] - effort[onset - 1]).max():.3g} Nm, "
+        f"when the restarted controller takes over {np.abs(effort[pickup] - effort[pickup - 1]).max():.3g} Nm"
+    )
+    assert 5 <= held.size <= 500 and held.size == held[-1] - held[0] + 1
+    assert steps[onset - 1].max() <= 0.01 and steps[pickup - 1].max() <= 0.01
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_lockstep_controller_killed_the_loop_waits_and_resumes_without_a_step(tmp_path, ros_context):
+    result = kill_and_restart_the_controller(tmp_path, ros_context, "lockstep")
+    bag, limit = result["bag"], result["limit"]
+    assert bag.damage is None
+    check_complete_lockstep_record(bag)  # every state, and the command that answered it, across the kill
+    stamps, wall, effort = applied_torques(bag)
+    gap = int(np.argmax(np.diff(wall)))  # the loop waited for the new controller here
+    steps = np.abs(np.diff(effort, axis=0)) / limit
+    handover_step, tracking_step = steps[gap].max(), steps[: gap - 1].max()
+    print(
+        f"lockstep kill: loop waited {(wall[gap + 1] - wall[gap]) * 1e-9:.1f} s at "
+        f"t = {stamps[gap] * 1e-9:.3f} s; "
+        f"torque step at the hand-over {handover_step:.2%} of the limit (tracking {tracking_step:.2%})"
+    )
+    assert "refused" in result["restarted_log"]  # the fresh start its ready brought is refused: it tracks on
+    assert handover_step <= max(2 * tracking_step, 0.01)
+
+
+# -- realtime: lost commands ----------------------------------------------------------------------------
+def realtime_run_with_loss(share_lost: float, duration_s: float, seed: int = 1) -> dict[str, float]:
+    """The realtime loop on the cores, deterministic: the simulator's realtime API on a synthetic
+    clock, each command arriving one period after its state (as across processes: applied from the
+    next tick), a seeded share of them never arriving. Tracks the planned rectangle from its start."""
+    sim = Simulator.from_files()
+    read = ParameterReader(
+        load_parameter_files([config_dir() / name for name in CONTROLLER_FILES], "fjrc_controller")
+    )
+    nominal = FlexibleJointRobot.build(RobotDescription.from_parameters(read))
+    supervisor = Supervisor(
+        SupervisorConfig.from_parameters(read), law_from_parameters(read, nominal)[1], nominal
+    )
+    reference = plan_from_files(nominal).reference
+    supervisor.set_reference(0.0, reference)
+    rng = np.random.default_rng(seed)
+    in_flight: np.ndarray | None = None
+    joint, tool = [], []
+    for _ in range(round(duration_s / sim.config.control_period_s)):
+        t, s = sim.time_s, sim.state
+        if in_flight is not None and rng.random() >= share_lost:
+            sim.submit(in_flight, t)
+        in_flight = supervisor.update(t, s.q, s.v, s.theta, s.theta_dot, t).tau
+        sim.advance_realtime(t + sim.config.control_period_s)
+        q_d = reference.sample(sim.time_s).q
+        joint.append(q_d - sim.state.q)
+        tool.append(np.linalg.norm(nominal.tool_position(q_d) - nominal.tool_position(sim.state.q)))
+    joint, tool = np.array(joint), np.array(tool)
+    return {
+        "joint_rms_rad": float(np.sqrt(np.mean(joint**2))),
+        "joint_max_rad": float(np.abs(joint).max()),
+        "tool_rms_m": float(np.sqrt(np.mean(tool**2))),
+        "tool_max_m": float(tool.max()),
+        "saturated_periods": int(sim.saturations.sum()),
+        "command_timeouts": sim.command_timeouts,
+    }
+
+
+def test_realtime_command_loss_degrades_tracking_gracefully():
+    """A lost command leaves the previous one in force one period longer. Measured on the first
+    1.5 s of the rectangle (0.5 s dwell, then 1 s of motion) with the configured law."""
+    results = {share: realtime_run_with_loss(share, duration_s=1.5) for share in (0.0, 0.25, 0.5)}
+    for share, r in results.items():
+        print(
+            f"realtime, {share:.0%} of commands lost: joint error RMS {r['joint_rms_rad'] * 1e6:.2f} urad "
+            f"(max {r['joint_max_rad'] * 1e6:.1f}), tool error RMS {r['tool_rms_m'] * 1e6:.2f} um "
+            f"(max {r['tool_max_m'] * 1e6:.1f}); saturated periods {r['saturated_periods']}"
+        )
+    lossless = results[0.0]
+    for r in (results[0.0], results[0.25]):  # graceful: the same order of error, no saturation, no hold
+        assert r["command_timeouts"] == 0 and r["saturated_periods"] == 0
+        assert (
+            r["tool_rms_m"] <= 2.0 * lossless["tool_rms_m"]
+            and r["tool_max_m"] <= 2.0 * lossless["tool_max_m"]
+        )
+    # half the commands lost is past the law's margin (with the one-period delay): reported, not hidden
+    assert results[0.5]["command_timeouts"] == 0 and results[0.5]["tool_max_m"] < 1e-3

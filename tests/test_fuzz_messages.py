@@ -231,7 +231,7 @@ def test_command_decoder_accepts_exactly_six_finite_values(values):
 
 
 def base_reference() -> SplineReference:
-    """A small valid reference near the simulator's start pose: 10 knots, 20 ms apart, at rest at both ends."""
+    """A small valid reference near the simulator's start pose: 10 knots 20 ms apart, at rest at both ends."""
     k = np.arange(10)
     amplitude = np.array([0.02, -0.02, 0.015, 0.01, -0.01, 0.02])
     positions = Q0 + 0.5 * (1.0 - np.cos(np.pi * k / 9))[:, None] * amplitude
@@ -258,7 +258,10 @@ INVALID_MUTATIONS = [
 def trajectories(draw) -> tuple[JointTrajectory, bool]:
     """(message, valid): the base reference with a few mutations, each known to keep it valid or not."""
     msg = trajectory_msg(BASE, NAMES, 0.0)
-    mutations = draw(st.lists(st.sampled_from(VALID_MUTATIONS * 3 + INVALID_MUTATIONS), max_size=3))
+    # each at most once: a second swap of the same two times would undo the first
+    mutations = draw(
+        st.lists(st.sampled_from(VALID_MUTATIONS * 3 + INVALID_MUTATIONS), max_size=3, unique=True)
+    )
     mutations.sort(key=lambda m: m in INVALID_MUTATIONS)  # a valid mutation never undoes an invalid one
     n_points = len(msg.points)
     for mutation in mutations:
@@ -491,7 +494,7 @@ def test_controller_rejects_counts_and_never_commands_non_finite_torque(controll
 
 
 class GravityAnswerer(Node):
-    """Answers each link state with tau = G(q), which keeps the arm at rest; also sends what the test draws."""
+    """Answers each link state with tau = G(q), which keeps the arm at rest; sends what the test draws."""
 
     def __init__(self, context, robot: FlexibleJointRobot) -> None:
         super().__init__("test_gravity_answerer", context=context)
