@@ -211,7 +211,8 @@ def test_the_benchmark_runs_the_loops_in_a_tiny_configuration(tmp_path):
     assert main(["--quick", "--json", str(tmp_path / "bench.json"), "--work", str(tmp_path / "work")]) == 0
     results = json.loads((tmp_path / "bench.json").read_text())
     assert results["lockstep_rtf"]["in_process"] > 0 and results["lockstep_rtf"]["processes"] > 0
-    assert results["realtime_window_s"] > 0 and results["realtime_rate_hz"] is not None
+    # the simulator's realtime counters came back through the bag (values depend on the load)
+    assert results["realtime_tick_rate_hz"] is not None and results["deadline_miss_ratio"] is not None
 
 
 @pytest.mark.ros

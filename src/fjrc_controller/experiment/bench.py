@@ -583,7 +583,7 @@ def bench_realtime(sizes: Sizes, law: str, work: Path) -> dict[str, Any]:
     realtime_scenario.write_text(yaml.safe_dump(document))
     out = work / "realtime"
     # sim time runs from the simulator's start: allow for the other nodes' start-up
-    startup_allowance_s = 6.0
+    startup_allowance_s = 8.0
     code = fjrc_run(
         [
             "--scenario",
