@@ -587,11 +587,6 @@ def test_an_interrupted_run_leaves_a_finished_bag_with_everything_exchanged(tmp_
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="fjrc-run has no SIGTERM handler: it dies at once and its nodes (own sessions) run on, "
-    "the recorder never finishing the bag (fix in experiment/run.py, reported to the lead)",
-)
 def test_a_terminated_run_stops_its_nodes_and_finishes_the_bag(tmp_path, ros_context):
     _, bag_dir, nodes = interrupt_a_run(tmp_path, ros_context, signal.SIGTERM)
     try:

@@ -238,6 +238,10 @@ def run_in_process(plan: RunPlan) -> dict[str, int]:
     return codes
 
 
+def _raise_keyboard_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="fjrc-run", description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default="nominal", help=f"one of {', '.join(available_scenarios())} or a YAML path")
@@ -263,7 +267,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(f"fjrc-run: {plan.scenario.name} with {plan.law}, {plan.duration_s:.2f} s of sim time -> {plan.out_dir}")
     started = time.monotonic()
-    codes = run_in_process(plan) if args.in_process else run_processes(plan, args.timeout)
+    if not args.in_process:
+        # SIGTERM takes the same way out as Ctrl-C: every node stopped, the bag finished
+        # (in-process, rclpy's own handlers shut the context down on both)
+        signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    try:
+        codes = run_in_process(plan) if args.in_process else run_processes(plan, args.timeout)
+    except KeyboardInterrupt:
+        print(f"fjrc-run: interrupted; nodes stopped, bag finished in {plan.bag_dir}", file=sys.stderr)
+        return 130
     wall_s = time.monotonic() - started
     failed = {name: code for name, code in codes.items() if code != 0}
     print(f"fjrc-run: nodes finished after {wall_s:.1f} s of wall time: {codes}")
