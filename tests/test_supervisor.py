@@ -151,3 +151,26 @@ def test_a_law_that_uses_h_d_gets_the_exact_values_from_the_table(nominal_robot)
         exact = DesiredTorqueModel(nominal_robot).evaluate(ref)
         for got, want in ((law.desired.h, exact.h), (law.desired.h_dot, exact.h_dot), (law.desired.h_ddot, exact.h_ddot)):
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+
+
+def test_hold_keeps_the_arm_still_when_the_true_payload_differs(robot_description, nominal_robot):
+    """The model assumes 165 kg, the plant carries none: the hold must not move the arm."""
+    from fjrc_sim.robot import FlexibleJointRobot
+
+    from fjrc_sim.config import config_dir, load_parameter_files
+
+    empty = FlexibleJointRobot.build(robot_description, payload_mass_kg=0.0)
+    params = load_parameter_files([config_dir() / "controller.yaml"], "fjrc_controller")
+    configured = SupervisorConfig.from_parameters(ParameterReader(params))  # the hold gains in use
+    supervisor = Supervisor(configured, RecordingLaw(), nominal_robot)
+    plant = FlexibleJointPlant.at_rest(empty, Q0)
+    first = None
+    for k in range(1000):
+        s = plant.state
+        result = supervisor.update(k * 1e-3, s.q, s.v, s.theta, s.theta_dot, k * 1e-3)
+        first = result.tau if first is None else first
+        plant.step(result.tau, 1e-3, 10)
+    assert np.abs(plant.state.q - Q0).max() < 2e-3
+    # no step at entry beyond the model's own gravity error
+    gravity_error = np.abs(nominal_robot.gravity(Q0) - empty.gravity(Q0))
+    assert np.all(np.abs(first - empty.gravity(Q0)) <= gravity_error + 1e-6)

@@ -5,11 +5,13 @@ state pair with the same stamp, the way ros2_control calls a controller's update
 
 Hold (documented in the README): with no reference yet, or with state older than
 ``stale_after_periods`` control periods, the command is gravity compensation at the
-position where the hold began, plus a motor-side PD that keeps the motors there:
+position where the hold began, plus a motor-side PD that keeps the motors where they were:
 
-    tau = G^(q_hold) + Kp_hold (theta_hold - theta) - Kd_hold theta',   theta_hold = q_hold + K^-1 G^(q_hold)
+    tau = G^(q_hold) + Kp_hold (theta_hold - theta) - Kd_hold theta',   q_hold, theta_hold measured at entry
 
-so the springs carry the arm's weight at q_hold and the motors do not drift. A state
+The motors stay put, so the spring deflection and with it the link stay put, whatever the
+true payload: a hold aimed at the nominal deflection q_hold + K^-1 G^(q_hold) would instead
+move the arm (and step the torque by Kp_hold K^-1 (G^ - G), 13 kNm on joint 3 with no payload). A state
 stamp that goes backwards (simulator restarted, /clock jumped back) resets the law's
 integral and restarts the reference clock: the reference is then re-anchored at its start.
 For ``stale_after_periods`` ticks after such a restart the stale check is skipped: the node's
@@ -96,6 +98,7 @@ class Supervisor:
         self._last_stamp_s: float | None = None
         self._last_q: np.ndarray | None = None
         self._hold_q: np.ndarray | None = None
+        self._hold_theta: np.ndarray | None = None
         self._check_start = True  # the next tracking tick must pass the start guard
         self._clock_grace_ticks = 0  # ticks left without the stale check, after a restart
         self.mode = Mode.HOLD_NO_REFERENCE
@@ -184,9 +187,10 @@ class Supervisor:
     def _hold(self, mode: Mode, q: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray, event: str | None) -> TickResult:
         if self._hold_q is None or self.mode is not mode:
             self._hold_q = q.copy()
+            self._hold_theta = theta.copy()
         self.mode = mode
         gravity = self._nominal.gravity(self._hold_q)
-        theta_hold = self._hold_q + gravity / self._k
+        theta_hold = self._hold_theta
         tau = (
             gravity
             + self.config.hold_stiffness_nm_per_rad * (theta_hold - theta)
