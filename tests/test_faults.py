@@ -819,14 +819,14 @@ def test_lockstep_controller_killed_the_loop_waits_and_resumes_without_a_step(tm
     stamps, wall, effort = applied_torques(bag)
     gap = int(np.argmax(np.diff(wall)))  # the loop waited for the new controller here
     steps = np.abs(np.diff(effort, axis=0)) / limit
-    handover_step, tracking_step = steps[gap].max(), steps[: gap - 1].max()
+    handover_step, tracking_step, after_step = steps[gap].max(), steps[: gap - 1].max(), steps[gap:].max()
     print(
         f"lockstep kill: loop waited {(wall[gap + 1] - wall[gap]) * 1e-9:.1f} s at "
-        f"t = {stamps[gap] * 1e-9:.3f} s; "
-        f"torque step at the hand-over {handover_step:.2%} of the limit (tracking {tracking_step:.2%})"
+        f"t = {stamps[gap] * 1e-9:.3f} s; largest torque step per period as a share of the limit: at the "
+        f"hand-over {handover_step:.3%}, after it {after_step:.3%}, before the kill {tracking_step:.3%}"
     )
     assert "refused" in result["restarted_log"]  # the fresh start its ready brought is refused: it tracks on
-    assert handover_step <= max(2 * tracking_step, 0.01)
+    assert handover_step <= max(2 * tracking_step, 0.01) and after_step <= max(2 * tracking_step, 0.01)
 
 
 # -- realtime: lost commands ----------------------------------------------------------------------------

@@ -15,10 +15,12 @@ stalls, e.g. after a lost command or a controller restart) is not computed again
 computed for it is sent again (``duplicate_states``), so a lockstep loop resumes and the law
 sees each state once. Each command says which state it answers (``fjrc_msgs_bridge.commands``).
 
-Start: for ``reference_wait_s`` (wall) after start-up the node answers no state until it has a
-reference (``states_before_reference``). A controller restarted mid-run then takes over with the
-latched reference instead of first holding, which would brake an arm still moving along it
-(lockstep); without a reference by then it holds, says ready, and the trajectory node starts.
+Start: for up to ``startup_wait_s`` (wall) after start-up the node answers no state
+(``states_while_starting``) until it has a reference and its command publisher is matched with
+every subscriber discovery knows of (the simulator, the recorder). A controller restarted mid-run
+so takes over with the latched reference instead of first holding, which would brake an arm
+still moving along it (lockstep), and its first commands reach the recorder too; without a
+reference by then it holds, says ready, and the trajectory node starts the run.
 """
 
 from __future__ import annotations
@@ -49,6 +51,13 @@ from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# What it publishes at the control rate: deep, so a subscriber that falls behind (the recorder)
+# still gets every message (reliable delivery only covers what the writer still holds), and
+# transient-local, so one that matches a restarted controller late (the recorder) gets its first
+# commands too. Volatile subscribers (the simulator) never get old ones.
+OUTPUT_QOS = QoSProfile(
+    depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
 
 
 class ControllerNode(Node):
@@ -62,7 +71,8 @@ class ControllerNode(Node):
         self.supervisor = Supervisor(SupervisorConfig.from_parameters(read), law, self.nominal)
         self._publish_internals = read.boolean("publish_internals", default=True)
         diagnostics_period_s = read.number("diagnostics_period_s", positive=True)
-        reference_wait_s = read.number("reference_wait_s", default=0.5, non_negative=True)
+        # a restarted process needed more than 0.5 s to discover the latched reference on this machine
+        startup_wait_s = read.number("startup_wait_s", default=2.0, non_negative=True)
         read.reject_unknown(["robot.", "lmi."])
 
         self._names = description.joint_names
@@ -74,14 +84,14 @@ class ControllerNode(Node):
         self.states_accepted = 0
         self.commands_sent = 0
         self.duplicate_states = 0
-        self.states_before_reference = 0
-        self._reference_wait_until_s = time.monotonic() + reference_wait_s
+        self.states_while_starting = 0
+        self._starting_until_s: float | None = time.monotonic() + startup_wait_s
         self._last_tick_stamp_ns: int | None = None
         self._last_command: Float64MultiArray | None = None
         self._ready_sent = False
 
-        self._command_pub = self.create_publisher(Float64MultiArray, "/effort_controller/commands", STATE_QOS)
-        self._internals_pub = self.create_publisher(Float64MultiArray, "/effort_controller/internals", STATE_QOS)
+        self._command_pub = self.create_publisher(Float64MultiArray, "/effort_controller/commands", OUTPUT_QOS)
+        self._internals_pub = self.create_publisher(Float64MultiArray, "/effort_controller/internals", OUTPUT_QOS)
         self._ready_pub = self.create_publisher(Bool, "/effort_controller/ready", LATCHED)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/joint_states", self._on_link_state, STATE_QOS)
@@ -133,8 +143,8 @@ class ControllerNode(Node):
         if link is None or motor is None or link.stamp_ns != motor.stamp_ns:
             return
         self._link = self._motor = None
-        if not self.supervisor.has_reference and time.monotonic() < self._reference_wait_until_s:
-            self.states_before_reference += 1
+        if self._starting_until_s is not None and not self._started():
+            self.states_while_starting += 1
             return
         if link.stamp_ns == self._last_tick_stamp_ns:
             self.duplicate_states += 1
@@ -164,13 +174,21 @@ class ControllerNode(Node):
             self._ready_pub.publish(Bool(data=True))
             self._ready_sent = True
 
+    def _started(self) -> bool:
+        """Whether start-up is over (module docstring); once it is, it stays over."""
+        known = len(self.get_subscriptions_info_by_topic(self._command_pub.topic_name))
+        ready = self.supervisor.has_reference and self._command_pub.get_subscription_count() >= known
+        if ready or time.monotonic() >= self._starting_until_s:
+            self._starting_until_s = None
+        return self._starting_until_s is None
+
     def publish_diagnostics(self) -> None:
         now_s = self.get_clock().now().nanoseconds * 1e-9
         counters = {
             "states_accepted": self.states_accepted,
             "commands_sent": self.commands_sent,
             "duplicate_states": self.duplicate_states,
-            "states_before_reference": self.states_before_reference,
+            "states_while_starting": self.states_while_starting,
             "restarts": self.supervisor.restarts,
             **self.rejected,
         }

@@ -30,6 +30,7 @@ restarted mid-run says ready again, and the trajectory node answers with a new s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -42,9 +43,10 @@ from fjrc_sim.config import ParameterReader
 from fjrc_sim.robot import FlexibleJointRobot
 
 
-# 7x the hold's own sag in the worst 30 % scenario (payload 0 kg: 0.02 rad after 2 s of hold);
-# an arm stopped mid-rectangle is 0.2-0.6 rad from the start on joints 1-3
-DEFAULT_MAX_START_ERROR_RAD = 0.15
+# The node's default for watchdog.max_start_error_rad: 20x the configured hold's own sag in the
+# worst 30 % scenario (1 mrad: payload 0 kg, 2 s of hold). 0.15 rad let a restarted controller
+# accept a fresh start 0.1 rad behind the moving arm and pull it back (process test).
+DEFAULT_MAX_START_ERROR_RAD = 0.02
 
 
 class Mode(str, Enum):
@@ -60,7 +62,7 @@ class SupervisorConfig:
     stale_after_periods: int
     hold_stiffness_nm_per_rad: np.ndarray
     hold_damping_nm_s_per_rad: np.ndarray
-    max_start_error_rad: float = DEFAULT_MAX_START_ERROR_RAD
+    max_start_error_rad: float = math.inf  # built directly: no guard unless asked for
 
     @classmethod
     def from_parameters(cls, read: ParameterReader, n_joints: int = 6) -> "SupervisorConfig":

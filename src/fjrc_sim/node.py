@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -68,6 +68,7 @@ from fjrc_sim.simulator import (
 )
 
 PARAMETER_FILES = ["simulator.yaml"]
+PUBLISHER_DEPTH = 1000  # states kept for slow subscribers: 1 s at 1 kHz
 COMMAND_TOPIC = "/effort_controller/commands"
 
 
@@ -182,10 +183,15 @@ class SimulatorNode(Node):
         self._next_diagnostics_ns = self._diagnostics_period_ns
 
         qos = QoSProfile(depth=10)  # reliable: a lost state would stall the lockstep loop
-        self._clock_pub = self.create_publisher(Clock, "/clock", qos)
-        self._link_pub = self.create_publisher(JointState, "/joint_states", qos)
-        self._motor_pub = self.create_publisher(JointState, "/motor_states", qos)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos)
+        # Reliable only covers what the writer still holds: a subscriber that falls behind by more
+        # than the depth (a recorder busy for 80 ms lost 115 states at depth 10) misses the rest.
+        # Transient-local: a transient-local subscriber that matches late (the recorder, after a
+        # restart of this node) still gets what was sent before; volatile ones (the controller) do not.
+        outputs = QoSProfile(depth=PUBLISHER_DEPTH, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._clock_pub = self.create_publisher(Clock, "/clock", outputs)
+        self._link_pub = self.create_publisher(JointState, "/joint_states", outputs)
+        self._motor_pub = self.create_publisher(JointState, "/motor_states", outputs)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", outputs)
         self._clock_msg = ClockFiller()
         self._link_msg = JointStateFiller(description.joint_names)
         self._motor_msg = JointStateFiller(description.joint_names)
