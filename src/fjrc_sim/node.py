@@ -191,7 +191,9 @@ class SimulatorNode(Node):
         self._clock_pub = self.create_publisher(Clock, "/clock", outputs)
         self._link_pub = self.create_publisher(JointState, "/joint_states", outputs)
         self._motor_pub = self.create_publisher(JointState, "/motor_states", outputs)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", outputs)
+        # volatile like every node's: a recorder that subscribed transient-local would be
+        # incompatible with the other nodes' /diagnostics publishers
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos)
         self._clock_msg = ClockFiller()
         self._link_msg = JointStateFiller(description.joint_names)
         self._motor_msg = JointStateFiller(description.joint_names)
