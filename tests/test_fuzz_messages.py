@@ -447,6 +447,12 @@ def controller_rig(ros_context, tmp_path):
     executor.shutdown()
 
 
+def invalid(controller: ControllerNode) -> int:
+    """Messages the controller rejected as invalid; a valid reference it refuses because it is far
+    from the arm (``rejected_far_reference``, the start guard) is not one."""
+    return sum(n for check, n in controller.rejected.items() if check != "rejected_far_reference")
+
+
 @pytest.mark.ros
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(events=state_events())
@@ -461,11 +467,11 @@ def test_controller_rejects_counts_and_never_commands_non_finite_torque(controll
             msg, valid = payload
             trajectories_sent += 1
             trajectories_valid += valid
-            before = sum(controller.rejected.values())
+            before = invalid(controller)
             fuzzer.trajectory.publish(msg)
             # a valid one is applied without a counter: wait for the reject or for a while
             spin_until(
-                executor, lambda: sum(controller.rejected.values()) > before, timeout_s=0.0 if valid else 5.0
+                executor, lambda: invalid(controller) > before, timeout_s=0.0 if valid else 5.0
             )
             continue
         model.feed(side, payload)
@@ -475,7 +481,7 @@ def test_controller_rejects_counts_and_never_commands_non_finite_torque(controll
             executor,
             lambda: (
                 controller.states_accepted
-                + sum(controller.rejected.values())
+                + invalid(controller)
                 - (trajectories_sent - trajectories_valid)
                 == handled
             ),
@@ -488,7 +494,7 @@ def test_controller_rejects_counts_and_never_commands_non_finite_torque(controll
         (fuzzer.link if side == "link" else fuzzer.motor).publish(good)
     assert spin_until(executor, lambda: len(fuzzer.commands) == model.commands)
     assert controller.states_accepted == model.accepted
-    assert sum(controller.rejected.values()) == model.rejected + trajectories_sent - trajectories_valid
+    assert invalid(controller) == model.rejected + trajectories_sent - trajectories_valid
     assert controller.commands_sent == model.commands
     assert all(len(c) == 6 and all(math.isfinite(v) for v in c) for c in fuzzer.commands)
 
