@@ -10,6 +10,7 @@ before it creates any publisher, with the key named.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 import weakref
@@ -21,7 +22,7 @@ import rclpy
 import yaml
 from rclpy.context import Context
 from rclpy.exceptions import InvalidHandle
-from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.subscription import Subscription
@@ -137,7 +138,15 @@ def make_executor(context: Context | None = None) -> Executor:
     bookkeeping was 60 % of the loop). Never MultiThreadedExecutor: it collapses to a few Hz
     here (stack facts). Rules for nodes spun by it: publish only from its callbacks, create
     timers before spinning or from its callbacks, no guard conditions.
+
+    ``FJRC_EXECUTOR=single`` in the environment selects SingleThreadedExecutor instead, for
+    comparisons and as a fallback.
     """
+    choice = os.environ.get("FJRC_EXECUTOR", "events")
+    if choice == "single":
+        return SingleThreadedExecutor(context=context)
+    if choice != "events":
+        raise ValueError(f"FJRC_EXECUTOR must be 'events' or 'single', got {choice!r}")
     return cast(Executor, _EventsLoop(context))
 
 
