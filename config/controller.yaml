@@ -29,7 +29,20 @@ fjrc_controller:
       lambda1_per_s: 60.0
       lambda2_per_s2: 900.0
       # K^-1 J^ Kd e_r': the damping of the elastic modes (joint 6: lightest link, stiffest mode).
-      elastic_kd_per_s: [200.0, 400.0, 200.0, 400.0, 400.0, 800.0]
+      # Issue 5, with the certificate's P (scripts/tune_gains.py, smallest damping ratio; the joint 2
+      # numbers with the earlier base bandwidths [5, 20, 5] of config/lmi.yaml):
+      # joint 2 400 -> 250 damps the closed loop better on every plant (nominal 0.19 -> 0.26, -30 %
+      # stiffness 0.07 -> 0.135, +-30 % inertia with -30 % stiffness 0.06-0.075 -> 0.11, payload 0 kg
+      # 0.076 either way; run RMS under -30 % / +30 % stiffness 0.0088 -> 0.0071 / 0.0038 -> 0.0028
+      # mm). Lower is a cliff: joint 2 at 150 leaves payload 0 kg 0.024 (with -30 % stiffness
+      # unstable); joints 1 or 3 at 100 make payload 0 kg unstable (-0.08, -0.05).
+      # Joints 1 and 3 200 -> 300: the empty-gripper plant (joint inertia 1.8x / 2.3x below N^) with
+      # the stronger base robust gain of config/lmi.yaml (joint 3 at 19.6 x N^_33): payload 0 kg
+      # 0.035 -> 0.075 (with -30 % stiffness 0.018 -> 0.066). 400 on joint 3: 0.003 with -30 %.
+      # Joint 6 needs 800 at zero loop latency with payload 0 kg (400: 0.040, 200: -0.002), but with one
+      # period of latency 800 is what destabilises its 280 Hz mode (-0.11; 200: +0.004): no value
+      # serves both. The lockstep simulator has no latency; a real or realtime loop would.
+      elastic_kd_per_s: [300.0, 250.0, 300.0, 400.0, 400.0, 800.0]
       # K^-1 D^ Kp e_r as the paper writes it. D^ Kp / J^ is what Kp adds to the squared elastic
       # frequency: 0.1 % of it at Kp = 10, 1.6 % at 100. Kp >= 1e3 does act (more elastic damping)
       # but then the e_r loop holds h to the nominal h_d, which is wrong when the model is: with
@@ -39,7 +52,10 @@ fjrc_controller:
       # i.e. tau_ro = -W N^(q) s with W below (not covered by the LMI certificate).
       # With these gains the certificate's P must give a robust gain (R^T R)^-1 N_c^-1 P of about
       # W_c N_c at the region centre, W_c = [5, 20, 5, 20, 20, 40] rad/s (checked with that interim P;
-      # a uniform 10 rad/s loses stability with payload 0 kg: the constant P's gain swings with q).
+      # a uniform 10 rad/s loses stability with payload 0 kg: the constant P's gain swings with q),
+      # and no more on the wrist: twice W_c on joint 5 (the R = I certificate) leaves payload 0 kg a
+      # damping ratio of 0.008. The committed certificate gives [16.8, 21.8, 19.6, 17.4, 19.1, 43.0]
+      # x N_c (config/lmi.yaml: robust bandwidth, r_weight); scripts/tune_gains.py uses it by default.
       robust_term: certificate
       scheduled_bandwidth_rad_per_s: [20.0, 20.0, 10.0, 20.0, 20.0, 80.0]
 

@@ -38,7 +38,21 @@
         # robust_bandwidth_rad_per_s), maximising the margin of (20).
         method: shaped
         h_weight: [1000.0, 1000.0, 1000.0, 100.0, 100.0, 100.0]   # H1 diagonal, Nm s/rad
-        r_weight: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]                 # R1 diagonal, dimensionless
+        # R1 diagonal, dimensionless: the weight of tau_ro in z. The wrist's is 2 (issue 3). With R = I
+        # the margin-maximising P used the 2x room of shape_ratio_min on the wrist: centre robust gain
+        # 37 x N^_55 on joint 5 (not 20), 56 x N^_66 on joint 6, and base-axis s driving the light
+        # wrist (joint 5 row: -5,600 / +5,100 Nm s/rad from s_2 / s_3, joint 6 row -2,460 from s_1).
+        # N^ carries the 165 kg payload: on the empty-gripper plant N_55 is 14 kg m^2 against
+        # N^_55 57, so joint 5 ran at ~150 rad/s and its 98 Hz elastic mode kept a damping ratio of
+        # 0.008 (scripts/tune_gains.py, 1 kHz, zero-order hold); with one period of loop latency (the
+        # lockstep before 584a5c3) the joint-6 mode (280 Hz) had -0.11: the diverged payload 0 kg run.
+        # Weighting the wrist torque 2x, (18) certifies the wrist at its bandwidth instead (with the
+        # old bandwidths [5, 20, 5, 20, 20, 40]: centre gain [8.6, 20.1, 8.2, 18.6, 19.5, 40.2] x N^_jj,
+        # couplings into the wrist 3-17x smaller, payload 0 kg damping 0.076). Price: gamma 1.75 ->
+        # 1.98 (a wrist weight r needs gamma of about r). r = 3 on the wrist: gamma 3.0, joint 2 goes
+        # to 37 x N^, stiffness -30 % damping 0.03; r = 3 on joint 5 alone: joints 2, 4, 6 doubled
+        # instead, payload 0 kg damping 0.014.
+        r_weight: [1.0, 1.0, 1.0, 2.0, 2.0, 2.0]
         gamma_lower: 0.1
         gamma_upper: 10.0
         gamma_rel_tol: 0.01
@@ -50,8 +64,15 @@
         # omega rad/s on each axis); the scaling of the problem in both methods. Per axis:
         # what the tuned gains of config/controller.yaml need (scripts/tune_gains.py: a
         # uniform 10 rad/s loses stability with payload 0 kg, the constant P's gain swings
-        # with q); certified at gamma 1.75 (uniform 30 rad/s: gamma 1.24).
-        robust_bandwidth_rad_per_s: [5.0, 20.0, 5.0, 20.0, 20.0, 40.0]
+        # with q). Joints 1 and 3 were 5 (issue 5): ct_hinf then lost to singular_perturbation under
+        # +-30 % inertia (run RMS 0.179 / 0.173 mm with R = I, 0.186 / 0.182 with the wrist's r_weight,
+        # against 0.164 / 0.155), most of it joint 3 settling the gravity error at the start (centre
+        # gain 8.2 x N^_33 = 5,200 Nm s/rad; the baseline's s gain is 12,650).
+        # [10, 20, 15]: centre gain [16.8, 21.8, 19.6, 17.4, 19.1, 43.0] x N^_jj,
+        # RMS 0.139 / 0.134 mm, with the elastic damping of joints 1 and 3 raised (controller.yaml)
+        # to keep payload 0 kg damped (0.075). Joint 3 at 20: payload 0 kg unstable (-0.024); at 15
+        # with the old Kd_3: 0.035. Certified at gamma 1.98, set by the wrist's r_weight.
+        robust_bandwidth_rad_per_s: [10.0, 20.0, 15.0, 20.0, 20.0, 40.0]
       check:
         samples: 10000       # random (q, inertia scale), each at every velocity-box corner
         seed: 1

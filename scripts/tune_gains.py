@@ -3,26 +3,34 @@
 
     .venv/bin/python scripts/tune_gains.py                       # everything, all laws
     .venv/bin/python scripts/tune_gains.py --laws ct_hinf --skip-sims
-    .venv/bin/python scripts/tune_gains.py --certificate config/lmi/certificate.npz
+    .venv/bin/python scripts/tune_gains.py --laws ct_hinf --latency-periods 1 --skip-sims --skip-cost
+    .venv/bin/python scripts/tune_gains.py --interim --robust-bandwidth 5 20 5 20 20 40
 
 margins  The closed loop linearised at rest at configurations sampled along the planned
          reference (config/trajectory.yaml, the tool rectangle), discretised exactly at the
          control period with a zero-order hold (plant: link, motor, spring; law: its gains; the
-         link-error integral as the law computes it). For every plant scenario (link inertia and
-         stiffness x0.7 / x1 / x1.3, and payload 0 kg against the 165 kg model) it prints the
-         smallest damping ratio of the oscillatory closed-loop poles and the spectral radius
-         (< 1: stable), and, on the nominal plant, the gain margin: the largest factor on the
-         whole feedback that keeps every pole inside the unit circle.
-sims     The nonlinear plant (RK4, 10 sub-steps) on the planned reference: RMS joint error
-         after 0.5 s, RMS / max tool error |FK(q) - FK(q_d)|, peak |tau| against the drive limit,
-         peak |Int(e)| against its clamp.
+         link-error integral as the law computes it). For every plant scenario (link inertia with
+         the payload mass, and stiffness x0.7 / x1 / x1.3 as config/scenarios/ has them, their
+         combinations, and payload 0 kg against the 165 kg model) it prints the smallest damping
+         ratio of the oscillatory closed-loop poles and the spectral radius (< 1: stable), and, on
+         the nominal plant, the gain margin: the largest factor on the whole feedback that keeps
+         every pole inside the unit circle. --latency-periods 1: each command acts one control
+         period after the state it was computed from (a realtime loop; the lockstep simulator
+         has none).
+sims     The nonlinear plant (RK4, 10 sub-steps) from rest at the reference's start, driven through
+         the controller's Supervisor as fjrc-run does: hold until the reference arrives
+         (--reference-arrives-s), the reference's start point held until it starts
+         (--reference-start-s). Tool error |FK(q) - FK(q_d)| RMS / max over the whole run (what
+         fjrc-run's metrics.json reports) and over the moving reference, joint RMS per joint over
+         the moving reference, peak |tau| against the drive limit, peak |Int(e)| against its clamp.
 cost     Median wall time of one law update over many calls (this machine, now), for ct_hinf
          also with h_d from a DesiredTorqueTable of the reference.
 
-ct_hinf needs P and R: from --certificate, or the interim P = N_c W N_c (R = I) with N_c = N^ at the
-reference's mid-range configuration and W = --robust-bandwidth (rad/s per joint), for which the
-robust gain (R^T R)^-1 N^^-1 P is W N_c at the centre. ``ct_hinf_scheduled`` is ct_hinf with
-``robust_term: scheduled``.
+ct_hinf needs P and R: from --certificate (default: the committed config/lmi/certificate.npz, the P
+the controller uses), or with --interim the P = N_c W N_c (R = I) with N_c = N^ at the reference's
+mid-range configuration and W = --robust-bandwidth (rad/s per joint), for which the robust gain
+(R^T R)^-1 N^^-1 P is W N_c at the centre (no certificate: for exploring gains only).
+``ct_hinf_scheduled`` is ct_hinf with ``robust_term: scheduled``.
 """
 
 from __future__ import annotations
@@ -41,22 +49,25 @@ from fjrc_controller.desired_torque import DesiredTorqueModel, DesiredTorqueTabl
 from fjrc_controller.gains import ControllerGains
 from fjrc_controller.laws import CtHinfLaw, make_law
 from fjrc_controller.reference import SplineReference
+from fjrc_controller.supervisor import Supervisor, SupervisorConfig
 from fjrc_controller.trajectory import plan_from_files
 from fjrc_sim.config import ParameterReader, config_dir, load_parameter_files
 from fjrc_sim.plant import FlexibleJointPlant
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 LAWS = ("ct_hinf", "ct_hinf_scheduled", "ct_rigid", "pd_gravity", "singular_perturbation")
-SCENARIOS = {  # name: (link inertia scale, stiffness scale, payload kg or None for the nominal 165 kg)
+# name: (link inertia scale, stiffness scale, payload kg or None for the nominal 165 kg); the inertia
+# scenarios scale the payload with the links, as config/scenarios/inertia_*_30.yaml do
+SCENARIOS = {
     "nominal": (1.0, 1.0, None),
-    "inertia+30": (1.3, 1.0, None),
-    "inertia-30": (0.7, 1.0, None),
+    "inertia+30": (1.3, 1.0, 214.5),
+    "inertia-30": (0.7, 1.0, 115.5),
     "stiffness+30": (1.0, 1.3, None),
     "stiffness-30": (1.0, 0.7, None),
-    "inertia+30,stiffness-30": (1.3, 0.7, None),
-    "inertia-30,stiffness-30": (0.7, 0.7, None),
-    "inertia+30,stiffness+30": (1.3, 1.3, None),
-    "inertia-30,stiffness+30": (0.7, 1.3, None),
+    "inertia+30,stiffness-30": (1.3, 0.7, 214.5),
+    "inertia-30,stiffness-30": (0.7, 0.7, 115.5),
+    "inertia+30,stiffness+30": (1.3, 1.3, 214.5),
+    "inertia-30,stiffness+30": (0.7, 1.3, 115.5),
     "payload0": (1.0, 1.0, 0.0),
     "payload0,stiffness-30": (1.0, 0.7, 0.0),
     "payload0,stiffness+30": (1.0, 1.3, 0.0),
@@ -132,33 +143,58 @@ def law_feedback(name: str, gains: ControllerGains, nominal: FlexibleJointRobot,
     return np.hstack([fq, fv, ft, ftd]), fz
 
 
-def closed_loop(plant: FlexibleJointRobot, feedback, q: np.ndarray, period_s: float, loop_gain: float = 1.0):
+def closed_loop(
+    plant: FlexibleJointRobot,
+    feedback,
+    q: np.ndarray,
+    period_s: float,
+    loop_gain: float = 1.0,
+    latency_periods: int = 0,
+):
+    """Closed-loop transition matrix over one period; state [x_k, z_{k-1}] (z only for laws with
+    an integral), plus u_{k-1} with ``latency_periods`` 1 (the command from x_k acts over the next
+    period but one)."""
     n = q.size
     a, b = plant_matrices(plant, q)
     block = expm(np.block([[a, b], [np.zeros((n, 5 * n))]]) * period_s)
     ad, bd = block[: 4 * n, : 4 * n], block[: 4 * n, 4 * n :]
     fx, fz = (loop_gain * f for f in feedback)
-    if not np.any(fz):  # no integral in this law: leave its (unused) integrator states out
-        return ad + bd @ fx
     integrate = np.zeros((n, 4 * n))
     integrate[:, :n] = -period_s * np.eye(n)  # z_k = z_{k-1} + dt e_k, e = -dq
-    top = np.hstack([ad + bd @ (fx + fz @ integrate), bd @ fz])
-    return np.vstack([top, np.hstack([integrate, np.eye(n)])])
+    if np.any(fz):  # u_k = fx x_k + fz z_k
+        law_x, law_z = fx + fz @ integrate, fz
+        integral_rows = [np.hstack([integrate, np.eye(n)])]
+    else:  # no integral in this law: leave its (unused) integrator states out
+        law_x, law_z = fx, np.zeros((n, 0))
+        integral_rows = []
+    states = law_z.shape[1]
+    if latency_periods == 0:
+        top = np.hstack([ad + bd @ law_x, bd @ law_z])
+        return np.vstack([top] + integral_rows)
+    if latency_periods != 1:
+        raise ValueError(f"latency_periods must be 0 or 1, got {latency_periods}")
+    return np.vstack(
+        [np.hstack([ad, np.zeros((4 * n, states)), bd])]
+        + [np.hstack([row, np.zeros((n, n))]) for row in integral_rows]
+        + [np.hstack([law_x, law_z, np.zeros((n, n))])]
+    )
 
 
 def pole_summary(matrix: np.ndarray, period_s: float) -> tuple[float, float]:
     """(spectral radius, smallest damping ratio of the oscillatory poles, from s = log(z) / T)."""
     z = np.linalg.eigvals(matrix)
-    s = np.log(z.astype(complex)) / period_s
+    with np.errstate(divide="ignore"):  # the latency states' poles at z = 0
+        s = np.log(z.astype(complex)) / period_s
     oscillatory = np.abs(s.imag) > 1.0
     zeta = -s.real[oscillatory] / np.abs(s[oscillatory])
     return float(np.abs(z).max()), float(zeta.min()) if zeta.size else 1.0
 
 
-def gain_margin(plant, feedback, configurations, period_s: float) -> float:
+def gain_margin(plant, feedback, configurations, period_s: float, latency_periods: int = 0) -> float:
     def stable(factor: float) -> bool:
         return all(
-            pole_summary(closed_loop(plant, feedback(q), q, period_s, factor), period_s)[0] < 1.0
+            pole_summary(closed_loop(plant, feedback(q), q, period_s, factor, latency_periods), period_s)[0]
+            < 1.0
             for q in configurations
         )
 
@@ -193,31 +229,49 @@ def build_law(name: str, gains: ControllerGains, nominal: FlexibleJointRobot, p,
     return make_law(replace(gains, law=name), nominal)
 
 
-def simulate(law, plant_robot, reference: SplineReference, period_s: float, nominal: FlexibleJointRobot):
+def simulate(
+    law,
+    plant_robot,
+    reference: SplineReference,
+    period_s: float,
+    nominal: FlexibleJointRobot,
+    supervisor_config: SupervisorConfig,
+    limit: np.ndarray,
+    arrives_s: float,
+    start_s: float,
+    settle_s: float = 1.0,
+):
+    """The run fjrc-run makes, without ROS: the Supervisor holds until the reference arrives at
+    ``arrives_s``, holds its start point until ``start_s``, tracks it, and ``settle_s`` more;
+    torques clipped to ``limit`` (Nm) as the simulator does."""
     plant = FlexibleJointPlant.at_rest(plant_robot, reference.sample(0.0).q)
-    law.reset()
-    errors, tool_errors, peak_tau, peak_integral = [], [], np.zeros(6), np.zeros(6)
-    for k in range(round(reference.duration_s / period_s)):
+    supervisor = Supervisor(supervisor_config, law, nominal)
+    tool_errors, moving, joint_errors, peak_tau, peak_integral = [], [], [], np.zeros(6), np.zeros(6)
+    for k in range(round((start_s + reference.duration_s + settle_s) / period_s)):
         t = k * period_s
+        if not supervisor.has_reference and t >= arrives_s:
+            supervisor.set_reference(start_s, reference)
         s = plant.state
-        ref = reference.sample(t)
-        tau, internals = law.update(t, s.q, s.v, s.theta, s.theta_dot, ref, period_s)
-        if t >= 0.5:
-            errors.append(ref.q - s.q)
-            if k % 10 == 0:
-                tool_errors.append(np.linalg.norm(nominal.tool_position(ref.q) - nominal.tool_position(s.q)))
-        peak_tau = np.maximum(peak_tau, np.abs(tau))
-        if "int_e" in internals:
-            peak_integral = np.maximum(peak_integral, np.abs(internals["int_e"]))
-        plant.step(tau, period_s, 10)
-        if not plant.state.is_finite() or np.abs(plant.state.q - ref.q).max() > 1.0:
+        tick = supervisor.update(t, s.q, s.v, s.theta, s.theta_dot, now_s=t)
+        q_d = reference.sample(t - start_s).q
+        tool_errors.append(np.linalg.norm(nominal.tool_position(q_d) - nominal.tool_position(s.q)))
+        if start_s <= t <= start_s + reference.duration_s:
+            moving.append(tool_errors[-1])
+            joint_errors.append(q_d - s.q)
+        peak_tau = np.maximum(peak_tau, np.abs(tick.tau))
+        if "int_e" in tick.internals:
+            peak_integral = np.maximum(peak_integral, np.abs(tick.internals["int_e"]))
+        plant.step(np.clip(tick.tau, -limit, limit), period_s, 10)  # the drives saturate, as in fjrc-sim
+        if not plant.state.is_finite() or np.abs(plant.state.q - q_d).max() > 1.0:
             return None
-    errors = np.array(errors)
+    joint_errors = np.array(joint_errors)
     return {
-        "joint_rms_rad": float(np.sqrt(np.mean(np.sum(errors**2, axis=1)))),
-        "joint_rms_per_joint_rad": np.sqrt(np.mean(errors**2, axis=0)),
+        "joint_rms_rad": float(np.sqrt(np.mean(np.sum(joint_errors**2, axis=1)))),
+        "joint_rms_per_joint_rad": np.sqrt(np.mean(joint_errors**2, axis=0)),
         "tool_rms_mm": 1e3 * float(np.sqrt(np.mean(np.square(tool_errors)))),
         "tool_max_mm": 1e3 * float(np.max(tool_errors)),
+        "moving_tool_rms_mm": 1e3 * float(np.sqrt(np.mean(np.square(moving)))),
+        "moving_tool_max_mm": 1e3 * float(np.max(moving)),
         "peak_tau_nm": peak_tau,
         "peak_integral_rad_s": peak_integral,
     }
@@ -254,11 +308,34 @@ def main() -> int:
     parser.add_argument(
         "--sim-scenarios",
         nargs="+",
-        default=["nominal", "inertia+30,stiffness-30", "payload0"],
+        default=["nominal", "inertia+30", "inertia-30", "stiffness+30", "stiffness-30", "payload0"],
         choices=list(SCENARIOS),
     )
-    parser.add_argument("--robust-bandwidth", nargs=6, type=float, default=[5.0, 20.0, 5.0, 20.0, 20.0, 40.0])
-    parser.add_argument("--certificate", help="LMI certificate (.npz) for ct_hinf instead of the interim P")
+    parser.add_argument(
+        "--certificate",
+        default=str(config_dir() / "lmi" / "certificate.npz"),
+        help="LMI certificate (.npz) of ct_hinf's P, R (default: the committed one)",
+    )
+    parser.add_argument("--interim", action="store_true", help="ct_hinf with P = N_c W N_c, not certified")
+    parser.add_argument(
+        "--robust-bandwidth",
+        nargs=6,
+        type=float,
+        default=[5.0, 20.0, 5.0, 20.0, 20.0, 40.0],
+        help="W of --interim, rad/s",
+    )
+    parser.add_argument(
+        "--latency-periods", type=int, default=0, choices=(0, 1), help="margins: command latency, periods"
+    )
+    parser.add_argument(
+        "--reference-arrives-s",
+        type=float,
+        default=0.012,
+        help="sims: sim time of the first tick with the reference (fjrc-run: 0.012 s)",
+    )
+    parser.add_argument(
+        "--reference-start-s", type=float, default=0.51, help="sims: its start (fjrc-run: 0.51 s)"
+    )
     parser.add_argument(
         "--configurations", type=int, default=8, help="points along the reference for the margins"
     )
@@ -279,7 +356,7 @@ def main() -> int:
     planned = plan_from_files(nominal)
     reference = planned.reference
     centre = 0.5 * (planned.joint_min_rad + planned.joint_max_rad)
-    if args.certificate:
+    if not args.interim:
         from fjrc_controller.lmi import read_certificate
 
         certificate = read_certificate(args.certificate)
@@ -299,7 +376,10 @@ def main() -> int:
         configurations = [
             reference.sample(t).q for t in np.linspace(0.0, reference.duration_s, args.configurations)
         ]
-        say(f"\nmargins: smallest damping ratio / spectral radius over {len(configurations)} configurations")
+        say(
+            f"\nmargins: smallest damping ratio / spectral radius over {len(configurations)} configurations, "
+            f"{args.latency_periods} period(s) of latency"
+        )
         for name in args.laws:
 
             def feedback(q, name=name):
@@ -309,7 +389,10 @@ def main() -> int:
             for scenario in args.scenarios:
                 plant = build_plant(description, scenario)
                 worst = [
-                    pole_summary(closed_loop(plant, feedback(q), q, period_s), period_s)
+                    pole_summary(
+                        closed_loop(plant, feedback(q), q, period_s, latency_periods=args.latency_periods),
+                        period_s,
+                    )
                     for q in configurations
                 ]
                 line.append(f"{scenario} {min(w[1] for w in worst):.3f}/{max(w[0] for w in worst):.4f}")
@@ -318,23 +401,40 @@ def main() -> int:
                 feedback,
                 configurations[:: max(1, len(configurations) // 4)],
                 period_s,
+                args.latency_periods,
             )
             say(f"  {name:22s} gain margin (nominal) {margin:.2f}; " + "; ".join(line))
 
     if not args.skip_sims:
-        say(f"\nclosed loop on the reference ({reference.duration_s:.1f} s each)")
+        say(
+            f"\nclosed loop as fjrc-run: reference from {args.reference_arrives_s} s, moving "
+            f"{args.reference_start_s}-{args.reference_start_s + reference.duration_s:.2f} s, then 1 s"
+        )
+        supervisor_config = SupervisorConfig.from_parameters(read)
+        limit = description.drives.torque_limit_nm
         for scenario in args.sim_scenarios:
             plant = build_plant(description, scenario)
             for name in args.laws:
-                result = simulate(build_law(name, gains, nominal, p, r), plant, reference, period_s, nominal)
+                result = simulate(
+                    build_law(name, gains, nominal, p, r),
+                    plant,
+                    reference,
+                    period_s,
+                    nominal,
+                    supervisor_config,
+                    limit,
+                    args.reference_arrives_s,
+                    args.reference_start_s,
+                )
                 if result is None:
                     say(f"  {scenario:24s} {name:22s} DIVERGED")
                     continue
-                limit = description.drives.torque_limit_nm
                 say(
-                    f"  {scenario:24s} {name:22s} joint RMS {result['joint_rms_rad']:.2e} rad, tool RMS "
-                    f"{result['tool_rms_mm']:.4f} mm (max {result['tool_max_mm']:.4f}), peak |tau|/limit "
-                    f"{np.max(result['peak_tau_nm'] / limit):.2f}, peak |Int e|/clamp "
+                    f"  {scenario:24s} {name:22s} tool RMS {result['tool_rms_mm']:.4f} mm (max "
+                    f"{result['tool_max_mm']:.4f}), moving {result['moving_tool_rms_mm']:.4f} "
+                    f"({result['moving_tool_max_mm']:.4f}); joint RMS moving "
+                    f"{result['joint_rms_rad']:.2e} rad, "
+                    f"peak |tau|/limit {np.max(result['peak_tau_nm'] / limit):.2f}, peak |Int e|/clamp "
                     f"{np.max(result['peak_integral_rad_s'] / gains.integral_limit_rad_s):.3f}"
                 )
                 say(

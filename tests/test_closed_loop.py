@@ -1,18 +1,23 @@
 """Closed loop without ROS: the true plant (RK4, 10 sub-steps) under each law at 1 kHz with a zero-order hold.
 
 The reference is 3 s of smooth joint motion at the real task's joint speeds (0.7-1.2 rad/s
-peak), from rest to rest. ct_hinf runs with the gains of config/controller.yaml and, until the
-LMI certificate is used here, a P of our own: P = N_c W N_c with N_c = N^(q_0) and R = I, so that
-the robust gain (R^T R)^-1 N^^-1 P is W N_c at q_0 (W in rad/s, the decay rate of s per joint).
+peak), from rest to rest. ct_hinf runs with the gains of config/controller.yaml and a P of our own:
+P = N_c W N_c with N_c = N^(q_0) and R = I, so that the robust gain (R^T R)^-1 N^^-1 P is W N_c at
+q_0 (W in rad/s, the decay rate of s per joint): this reference leaves the certificate's region
+(joint 4 moves 0.5 rad). The committed certificate itself is checked on the empty-gripper plant
+with the linearised sampled loop of scripts/tune_gains.py.
 """
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from fjrc_controller import lmi, synthesis
 from fjrc_controller.gains import ControllerGains
 from fjrc_controller.l2_gain import disturbance, l2_gain_check
 from fjrc_controller.laws import CtHinfLaw, NominalDynamics, make_law
@@ -195,3 +200,39 @@ def test_disturbance_vanishes_without_mismatch_and_with_the_law_on_the_reference
         ]
     )
     np.testing.assert_allclose(disturbance(nominal, q, v, s, s_dot, tau_ro), 0.0, atol=1e-9)
+
+
+def tune_script():
+    """scripts/tune_gains.py as a module: its linearised closed loop is the one the gains were tuned with."""
+    path = Path(__file__).resolve().parents[1] / "scripts" / "tune_gains.py"
+    spec = importlib.util.spec_from_file_location("tune_gains", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_committed_certificate_keeps_the_empty_gripper_plant_damped(robot_description, nominal, gains):
+    """N^ carries the 165 kg payload: with none, the wrist's loop gain is 2-4x the design's. The loop
+    linearised at rest (1 kHz, zero-order hold) keeps every oscillatory pole damped at the region's
+    centre, two opposite corners and the reference's start. The R = I certificate (before the wrist's
+    r_weight) with the gains of then: damping ratio 0.019, 0.030, -0.007 (unstable), 0.034 there."""
+    params = load_parameter_files(synthesis.default_parameter_files(), synthesis.NODE_NAME)
+    inputs, config = synthesis.resolve_inputs(params)
+    certificate = lmi.load_certificate(config.certificate_path, inputs.hash)
+    region = inputs.region
+    simulator = load_parameter_files([config_dir() / "simulator.yaml"], "fjrc_sim")
+    start = np.array(simulator["initial_q_rad"], dtype=float)
+    empty = FlexibleJointRobot.build(robot_description, payload_mass_kg=0.0)
+    tune = tune_script()
+    for where, q in {
+        "region centre": region.centre_rad,
+        "reference start": start,
+        "region corner q_min": region.q_min_rad,
+        "region corner q_max": region.q_max_rad,
+    }.items():
+        feedback = tune.law_feedback("ct_hinf", gains, nominal, q, certificate.P, certificate.R)
+        loop = tune.closed_loop(empty, feedback, q, CONTROL_PERIOD_S)
+        radius, damping = tune.pole_summary(loop, CONTROL_PERIOD_S)
+        print(f"payload 0 kg, {where}: spectral radius {radius:.4f}, smallest damping ratio {damping:.3f}")
+        assert radius < 1.0, where
+        assert damping >= 0.05, where

@@ -132,6 +132,23 @@ def test_committed_certificate_matches_the_configuration():
     assert certificate.metadata["check_states"] >= 10_000
 
 
+def test_committed_certificate_keeps_the_wrist_gain_at_its_configured_bandwidth():
+    """The wrist's r_weight (config/lmi.yaml) exists for this: with R = I the certificate's robust gain
+    at the region centre came out at 1.9x robust_bandwidth on joint 5 and 1.4x on joint 6, which the
+    empty-gripper plant (wrist inertia 2-4x below the 165 kg model's) barely survived."""
+    params = load_parameter_files(synthesis.default_parameter_files(), synthesis.NODE_NAME)
+    inputs, config = synthesis.resolve_inputs(params)
+    certificate = lmi.load_certificate(config.certificate_path, inputs.hash)
+    dynamics = lmi.RegionDynamics(inputs.description)
+    n_centre, _ = dynamics.at(inputs.region.centre_rad[None, :], np.array([1.0]))
+    gain = np.diag(lmi.robust_gain(certificate.P, n_centre[0], certificate.R))
+    stored = certificate.metadata["robust_gain_nm_s_per_rad"]["centre_diagonal"]
+    np.testing.assert_allclose(gain, stored, rtol=1e-9)
+    bandwidth = gain / np.diag(n_centre[0])  # rad/s: s_j decays at this rate at the centre
+    omega = inputs.design.robust_bandwidth_rad_per_s
+    assert np.all(bandwidth[3:] <= 1.2 * omega[3:]), f"wrist robust bandwidth {bandwidth[3:]} rad/s"
+
+
 def test_trajectory_source_covers_the_planned_reference_with_the_margins(tmp_path, robot_description):
     from fjrc_controller.trajectory import plan_from_files
     from fjrc_sim.robot import FlexibleJointRobot
