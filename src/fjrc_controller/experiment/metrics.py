@@ -13,6 +13,11 @@ from fjrc_sim.config import config_dir, load_parameter_files
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 
+# A joint this far from its reference has lost the path, even if the plant stays inside the
+# simulator's divergence bounds (a slow run-away); such runs are marked, never passed as results.
+TRACKING_LOST_RAD = 0.05
+
+
 def nominal_robot() -> FlexibleJointRobot:
     params = load_parameter_files([config_dir() / "robot.yaml"], "fjrc_report")
     return FlexibleJointRobot.build(RobotDescription.from_parameters(params))
@@ -56,6 +61,7 @@ def compute_metrics(run: RunSeries, robot: FlexibleJointRobot, *, scenario: str,
         "bag": str(run.bag),
         "bag_damage": run.damage,
         "samples": int(run.t_s.size),
+        "tracking_lost": bool(np.abs(joint).max() > TRACKING_LOST_RAD),
     }
     if law == "ct_hinf":
         from fjrc_controller.experiment.certificate_checks import certificate_metrics

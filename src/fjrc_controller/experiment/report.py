@@ -81,6 +81,8 @@ def results_table(metrics: dict[tuple[str, str], dict | None], scenarios: Sequen
             torques = np.asarray(m["torque_max_nm"])
             joint = int(np.argmax(torques))
             note = "DIVERGED (stopped)" if m.get("diverged") else ""
+            if not note and m.get("tracking_lost"):
+                note = f"TRACKING LOST (max joint error {max(m['joint_error_max_rad']):.2f} rad)"
             l2 = f"{m['l2_gain_ratio']:.3f}" if m.get("l2_gain_ratio") is not None else "-"
             cert = f"{m['certified_fraction']:.3f}" if m.get("certified_fraction") is not None else "-"
             lines.append(
