@@ -90,7 +90,6 @@ class Supervisor:
         self.config = config
         self.law = law
         self._nominal = nominal
-        self._k = nominal.stiffness_nm_per_rad
         self._reference: SplineReference | None = None
         # h_d, h_d', h_d'' of the whole reference, computed once per reference on the control-period
         # grid (exact there, where the ticks fall): the exact per-tick evaluation costs ~4x the budget
