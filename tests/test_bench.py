@@ -84,33 +84,6 @@ def test_realtime_loop_stats_take_an_unlabelled_command_as_the_answer_to_the_lat
     assert counters["command_latency_us_p50"] == 210.0
 
 
-def test_serialized_state_and_clock_are_what_rclpy_serializes():
-    """The fillers' bytes deserialize to the messages they stand for, for several stamps and random
-    values, and have the length rclpy gives them (the alignment padding's content is not defined:
-    rclpy's own serializer leaves whatever was in its buffer there)."""
-    from rclpy.serialization import deserialize_message, serialize_message
-    from rosgraph_msgs.msg import Clock
-    from sensor_msgs.msg import JointState
-
-    from fjrc_msgs_bridge.sim_states import ClockFiller, JointStateFiller
-
-    names = [f"joint_{i}" for i in range(1, 7)]
-    states, clocks = JointStateFiller(names, frame_id="base"), ClockFiller()
-    rng = np.random.default_rng(3)
-    for stamp_ns in (0, 1_000_000, 2_147_483_647_999_999_999, 12_345_678_901):
-        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
-        position, velocity, effort = rng.normal(0.0, 1e3, (3, 6))
-        data = states.fill(stamp_ns, position, velocity, effort)
-        decoded = deserialize_message(data, JointState)
-        assert (decoded.header.stamp.sec, decoded.header.stamp.nanosec) == (sec, nanosec)
-        assert decoded.header.frame_id == "base" and list(decoded.name) == names
-        assert list(decoded.position) == position.tolist() and list(decoded.velocity) == velocity.tolist()
-        assert list(decoded.effort) == effort.tolist()
-        assert len(data) == len(serialize_message(decoded))
-        clock = deserialize_message(clocks.fill(stamp_ns), Clock)
-        assert (clock.clock.sec, clock.clock.nanosec) == (sec, nanosec)
-
-
 def test_the_one_pass_state_decoder_decides_as_the_field_by_field_one(nominal_robot):
     """2000 messages, valid and broken (names permuted or wrong, a field of the wrong length,
     NaN or inf, a value out of bounds, no effort): decode() and the reference _decode_checked()

@@ -76,3 +76,27 @@ def test_invalid_knots_are_rejected(times, positions, match):
 def test_evaluate_rejects_orders_the_spline_does_not_have(reference):
     with pytest.raises(ValueError, match="order 0..4"):
         reference.evaluate(np.array([0.5]), 5)
+
+
+def test_one_instant_is_sampled_as_the_bspline_evaluates_it():
+    """The one-instant path (Taylor coefficients per piece) against scipy's BSpline, on uneven
+    knots with non-zero end conditions: at 3,000 random instants, at every knot and just either
+    side of each, every derivative agrees to 1e-12 of its largest value along the reference."""
+    rng = np.random.default_rng(4)
+    times = np.concatenate(([0.0], np.cumsum(rng.uniform(0.002, 0.03, 150))))
+    positions = np.cumsum(rng.normal(0.0, 0.01, (times.size, 6)), axis=0)
+    reference = SplineReference(
+        times, positions, *(rng.normal(0.0, s, 6) for s in (0.5, 2.0, 0.5, 2.0))
+    )
+    grid = np.linspace(0.0, reference.duration_s, 20_000)
+    scales = [np.abs(reference.evaluate(grid, order)).max() for order in range(5)]
+    knots = reference.times_s[:-1]
+    instants = np.concatenate(
+        (rng.uniform(0.0, reference.duration_s, 3000), knots, knots[1:] - 1e-12, knots + 1e-12)
+    )
+    for t in instants:
+        one = reference.sample_inside(float(t))
+        many = reference.sample_inside(np.array([t]))
+        for order, field in enumerate(("q", "qd", "qdd", "q3", "q4")):
+            error = np.abs(getattr(one, field) - getattr(many, field)[0]).max()
+            assert error <= 1e-12 * scales[order], (t, field, error)

@@ -38,10 +38,10 @@ from trajectory_msgs.msg import JointTrajectory
 
 from fjrc_controller.laws import law_from_parameters
 from fjrc_controller.supervisor import Mode, Supervisor, SupervisorConfig
-from fjrc_msgs_bridge.commands import command_msg
+from fjrc_msgs_bridge.commands import CommandEncoder
 from fjrc_msgs_bridge.diagnostics import WARN, OK, diagnostics_msg
 from fjrc_msgs_bridge.errors import MessageRejected
-from fjrc_msgs_bridge.internals import internals_msg
+from fjrc_msgs_bridge.internals import InternalsEncoder
 from fjrc_msgs_bridge.joint_state import JointSample, JointStateDecoder
 from fjrc_msgs_bridge.limits import JointLimits, StateBounds
 from fjrc_msgs_bridge.node_params import node_parameters, run_node
@@ -87,15 +87,19 @@ class ControllerNode(Node):
         self.states_while_starting = 0
         self._starting_until_s: float | None = time.monotonic() + startup_wait_s
         self._last_tick_stamp_ns: int | None = None
-        self._last_command: Float64MultiArray | None = None
+        self._last_command: bytes | None = None
+        # serialized in and out (fjrc_msgs_bridge.serialized): rclpy's message conversions were
+        # about 40 % of this node's time per tick
+        self._commands = CommandEncoder(len(self._names))
+        self._internals = InternalsEncoder()
         self._ready_sent = False
 
         self._command_pub = self.create_publisher(Float64MultiArray, "/effort_controller/commands", OUTPUT_QOS)
         self._internals_pub = self.create_publisher(Float64MultiArray, "/effort_controller/internals", OUTPUT_QOS)
         self._ready_pub = self.create_publisher(Bool, "/effort_controller/ready", LATCHED)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, "/joint_states", self._on_link_state, STATE_QOS)
-        self.create_subscription(JointState, "/motor_states", self._on_motor_state, STATE_QOS)
+        self.create_subscription(JointState, "/joint_states", self._on_link_state, STATE_QOS, raw=True)
+        self.create_subscription(JointState, "/motor_states", self._on_motor_state, STATE_QOS, raw=True)
         self.create_subscription(JointTrajectory, "/effort_controller/joint_trajectory", self._on_trajectory, LATCHED)
         self.create_timer(diagnostics_period_s, self.publish_diagnostics)
         self.get_logger().info(f"law {self.law_name}; waiting for state and reference")
@@ -105,18 +109,18 @@ class ControllerNode(Node):
         self.rejected[f"rejected_{error.check}"] += 1
         self.get_logger().warning(f"rejected a message on {topic}: {error}", throttle_duration_sec=1.0)
 
-    def _on_link_state(self, msg: JointState) -> None:
+    def _on_link_state(self, data: bytes) -> None:
         try:
-            self._link = self._decoder.decode(msg)
+            self._link = self._decoder.decode_serialized(data)
         except MessageRejected as error:
             self._reject("/joint_states", error)
             return
         self.states_accepted += 1
         self._tick_if_paired()
 
-    def _on_motor_state(self, msg: JointState) -> None:
+    def _on_motor_state(self, data: bytes) -> None:
         try:
-            self._motor = self._decoder.decode(msg)
+            self._motor = self._decoder.decode_serialized(data)
         except MessageRejected as error:
             self._reject("/motor_states", error)
             return
@@ -165,11 +169,11 @@ class ControllerNode(Node):
             self.rejected["rejected_non_finite_command"] += 1
             self.get_logger().error("law produced a non-finite torque; sending the hold command")
             result = self.supervisor.hold_after_fault(link.position, motor.position, motor.velocity)
-        self._last_command = command_msg(result.tau, link.stamp_ns)
+        self._last_command = self._commands.encode(result.tau, link.stamp_ns)
         self._command_pub.publish(self._last_command)
         self.commands_sent += 1
         if self._publish_internals and result.internals:
-            self._internals_pub.publish(internals_msg(link.stamp_s, result.internals))
+            self._internals_pub.publish(self._internals.encode(link.stamp_s, result.internals))
         if not self._ready_sent:
             self._ready_pub.publish(Bool(data=True))
             self._ready_sent = True

@@ -11,6 +11,8 @@ derivatives of the reference it is given, without a non-standard message.
 
 from __future__ import annotations
 
+import bisect
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,6 +66,21 @@ class SplineReference:
         self.positions_rad = positions_rad
         self._spline: BSpline = make_interp_spline(self.times_s, positions_rad, k=5, bc_type=bc)
         self._derivatives = [self._spline.derivative(k) for k in range(1, 5)]
+        # For one instant (the controller, every tick) the five BSpline evaluations cost about
+        # 25 us; the same numbers come from each polynomial piece's Taylor coefficients at its
+        # left end (derivatives 0..5, the 5th constant on a quintic's piece) in one product.
+        degree = 5
+        inner = self._spline.t[degree : self._spline.t.size - degree]
+        self._piece_starts = np.unique(inner)[:-1]
+        self._piece_start_list = self._piece_starts.tolist()
+        self._taylor = np.stack(
+            [self._spline(self._piece_starts, nu=k) / math.factorial(k) for k in range(degree + 1)], axis=1
+        )  # (pieces, power, joints)
+        # row m of the derivative-m weights: d^m/dt^m of dt^j / j!, i.e. the powers shifted by m
+        self._power_index = np.array([[j - m if j >= m else degree + 1 for j in range(degree + 1)] for m in range(5)])
+        self._factorial_ratio = np.array(
+            [[math.factorial(j) / math.factorial(j - m) if j >= m else 0.0 for j in range(degree + 1)] for m in range(5)]
+        )
         self.end_velocity = pick(end_velocity)
         self.end_acceleration = pick(end_acceleration)
         self.start_velocity = pick(start_velocity)
@@ -80,8 +97,15 @@ class SplineReference:
         function = self._spline if order == 0 else self._derivatives[order - 1]
         return np.asarray(function(np.asarray(times_s, dtype=float)))
 
-    def sample_inside(self, t: float) -> ReferenceSample:
-        """The spline and its derivatives at ``t`` in [0, duration]."""
+    def sample_inside(self, t: float | np.ndarray) -> ReferenceSample:
+        """The spline and its derivatives at ``t`` in [0, duration] (one instant, or (N,) of them:
+        then each field is (N, n))."""
+        if np.ndim(t) == 0:
+            piece = max(0, bisect.bisect_right(self._piece_start_list, t) - 1)
+            dt = t - self._piece_start_list[piece]
+            powers = np.array([1.0, dt, dt * dt, dt**3, dt**4, dt**5, 0.0])
+            rows = (self._factorial_ratio * powers[self._power_index]) @ self._taylor[piece]
+            return ReferenceSample(*rows)
         return ReferenceSample(
             np.asarray(self._spline(t)),
             *(np.asarray(d(t)) for d in self._derivatives),

@@ -5,6 +5,9 @@ Self-describing layout, so a bag can be read without this code:
 size = number of signals; ``layout.dim[1]``: label ``joint``, size = number of joints;
 ``layout.data_offset`` = 1 and ``data[0]`` = the sim time (s) of the state the signals
 were computed from; then the signals row by row.
+
+At the control rate the controller writes them with :class:`InternalsEncoder` (serialized
+bytes, the same as :func:`internals_msg` gives).
 """
 
 from __future__ import annotations
@@ -13,9 +16,11 @@ import array
 from collections.abc import Mapping
 
 import numpy as np
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from fjrc_msgs_bridge.errors import MessageRejected
+from fjrc_msgs_bridge.serialized import Float64MultiArrayLayout
 
 
 def internals_msg(stamp_s: float, signals: Mapping[str, np.ndarray]) -> Float64MultiArray:
@@ -51,3 +56,25 @@ def internals_from_msg(msg: Float64MultiArray) -> tuple[float, dict[str, np.ndar
         raise MessageRejected("internals_layout", f"{data.size} values for {n_signals}x{n_joints} signals")
     rows = data[1:].reshape(n_signals, n_joints)
     return float(data[0]), {name: rows[i].copy() for i, name in enumerate(names)}
+
+
+class InternalsEncoder:
+    """Serialized :func:`internals_msg` messages; one layout per set of signal names (a law keeps
+    its names, so after the first tick every message takes the fast path)."""
+
+    def __init__(self) -> None:
+        self._layouts: dict[tuple[str, ...], tuple[Float64MultiArrayLayout, int]] = {}
+
+    def encode(self, stamp_s: float, signals: Mapping[str, np.ndarray]) -> bytes:
+        names = tuple(signals)
+        cached = self._layouts.get(names)
+        values = [np.asarray(signals[name], dtype=float) for name in names]
+        if cached is None:
+            template = internals_msg(stamp_s, signals)  # checks that the signals stack
+            dims = [(dim.label, dim.size, dim.stride) for dim in template.layout.dim]
+            cached = Float64MultiArrayLayout(dims, template.layout.data_offset, len(template.data)), values[0].size
+            self._layouts[names] = cached
+        layout, n_joints = cached
+        if any(value.shape != (n_joints,) for value in values):
+            return serialize_message(internals_msg(stamp_s, signals))
+        return layout.fill(np.concatenate([(float(stamp_s),), *values]))

@@ -1,4 +1,11 @@
-"""sensor_msgs/JointState <-> numpy, matched by joint name."""
+"""sensor_msgs/JointState <-> numpy, matched by joint name.
+
+At the control rate the controller subscribes with ``raw=True`` and hands the bytes to
+:meth:`JointStateDecoder.decode_serialized`: a message laid out like the last accepted one (same
+names in the same order, same frame, three full fields) is read in place
+(fjrc_msgs_bridge.serialized); any other goes through rclpy's deserialization and
+:meth:`JointStateDecoder.decode`, with the same checks and the same outcome.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +13,12 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.limits import StateBounds
+from fjrc_msgs_bridge.serialized import JointStateLayout
 from fjrc_msgs_bridge.stamps import nanoseconds_from_time, time_msg
 
 
@@ -67,6 +76,32 @@ class JointStateDecoder:
         if bounds is not None:
             self._low = np.array([bounds.position_low_rad, -bounds.speed_rad_per_s, -bounds.effort_nm])
             self._high = np.array([bounds.position_high_rad, bounds.speed_rad_per_s, bounds.effort_nm])
+        # the serialized layout of the last accepted message and its joint order
+        self._layout: JointStateLayout | None = None
+        self._layout_order: np.ndarray | None = None
+
+    def decode_serialized(self, data: bytes) -> JointSample:
+        """As :meth:`decode`, from the serialized message (module docstring)."""
+        layout = self._layout
+        fast = layout.read(data) if layout is not None else None
+        if fast is not None:
+            stamp_ns, values = fast
+            values = values[:, self._layout_order]
+            if np.isfinite(values).all() and (
+                self._low is None or ((values >= self._low) & (values <= self._high)).all()
+            ):
+                return JointSample(stamp_ns=stamp_ns, position=values[0], velocity=values[1], effort=values[2])
+        try:
+            msg = deserialize_message(data, JointState)
+        except Exception as error:  # rclpy raises RMWError, from its private binding module
+            raise MessageRejected("malformed", f"{len(data)} bytes that are no JointState: {error}") from None
+        sample = self.decode(msg)
+        if sample.effort.size and (layout is None or not layout.matches(data)):
+            try:
+                self._layout, self._layout_order = JointStateLayout(list(msg.name), msg.header.frame_id), self._order
+            except RuntimeError:  # a layout serialized.py does not know: this publisher stays on the slow path
+                self._layout = None
+        return sample
 
     def decode(self, msg: JointState) -> JointSample:
         """The validated sample, or ``MessageRejected`` naming the first failed check.

@@ -49,11 +49,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from fjrc_msgs_bridge.commands import answered_stamp_ns, command_from_msg
+from fjrc_msgs_bridge.commands import CommandDecoder
 from fjrc_msgs_bridge.diagnostics import ERROR, OK, WARN, diagnostics_msg
 from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.node_params import NodeStop, default_parameter_files, node_parameters, run_node
-from fjrc_msgs_bridge.sim_states import ClockFiller, JointStateFiller
+from fjrc_msgs_bridge.serialized import ClockLayout, JointStateLayout
 from fjrc_sim.config import ParameterError, load_parameter_files
 from fjrc_sim.modes import elastic_modes, format_modes
 from fjrc_sim.robot import N_JOINTS, RobotDescription
@@ -194,10 +194,13 @@ class SimulatorNode(Node):
         # volatile like every node's: a recorder that subscribed transient-local would be
         # incompatible with the other nodes' /diagnostics publishers
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos)
-        self._clock_msg = ClockFiller()
-        self._link_msg = JointStateFiller(description.joint_names)
-        self._motor_msg = JointStateFiller(description.joint_names)
-        self.create_subscription(Float64MultiArray, COMMAND_TOPIC, self._on_command, qos)
+        # serialized in and out (fjrc_msgs_bridge.serialized): most of a period's messaging cost
+        # was rclpy converting messages
+        self._clock_msg = ClockLayout()
+        self._link_msg = JointStateLayout(description.joint_names)
+        self._motor_msg = JointStateLayout(description.joint_names)
+        self._commands = CommandDecoder(N_JOINTS)
+        self.create_subscription(Float64MultiArray, COMMAND_TOPIC, self._on_command, qos, raw=True)
 
         self.republished_states = 0
         self.stale_commands = 0
@@ -219,10 +222,9 @@ class SimulatorNode(Node):
         self._publish_state()
 
     # -- callbacks --------------------------------------------------------------------
-    def _on_command(self, msg: Float64MultiArray) -> None:
+    def _on_command(self, data: bytes) -> None:
         try:
-            command = command_from_msg(msg, N_JOINTS)
-            answers_ns = answered_stamp_ns(msg)
+            command, answers_ns = self._commands.decode(data)
         except MessageRejected as error:
             self.rejected[error.check] += 1
             self.get_logger().warning(
