@@ -25,3 +25,11 @@
         stiffness_nm_per_rad: [4.0e+6, 5.0e+6, 2.5e+6, 4.0e+5, 4.0e+5, 2.0e+5]  # write exponents with a sign: YAML 1.1 reads 4.0e6 as a string
         # peak motor torque times gear ratio
         torque_limit_nm: [12000.0, 20000.0, 10000.0, 2000.0, 2000.0, 1000.0]
+      # How far past its limits a joint state may go and still come from the arm (one copy, read
+      # by fjrc_sim/plausibility.py): the simulator stops a run whose state leaves these bounds
+      # (divergence), and every node's state decoder (fjrc_msgs_bridge/limits.py) rejects a
+      # received state outside them, so no state the simulator publishes is ever refused.
+      plausibility:
+        joint_limit_margin_rad: 0.5   # beyond the URDF joint range
+        speed_limit_factor: 3.0       # x the URDF velocity limit, link and motor side
+        torque_limit_factor: 3.0      # x the drive torque limit (elastic torque h, applied torque)

@@ -1,5 +1,6 @@
 # fjrc-sim: the flexible-joint plant of equations (1)-(2) (src/fjrc_sim/simulator.py).
 # The robot itself (URDF, payload, drives) comes from robot.yaml; scenarios override plant.*.
+# The divergence bounds (a run stops when the plant leaves them) are robot.plausibility.* there.
 fjrc_sim:
   ros__parameters:
     # lockstep: each accepted command advances one control period (deterministic, as fast as
@@ -29,10 +30,6 @@ fjrc_sim:
       # motor-side position hold plus gravity through the springs (simulator.py docstring)
       bandwidth_hz: 10.0
       damping_ratio: 1.0
-    divergence:
-      joint_limit_margin_rad: 0.5
-      speed_limit_factor: 3.0
-      elastic_torque_limit_factor: 3.0
     # stop with exit code 0 at this sim time; 0 = run until stopped
     duration_s: 0.0
     lockstep_republish_period_s: 0.1

@@ -113,6 +113,13 @@ CASES = [
     ),
     ("fjrc_sim", "robot.yaml", "robot.urdf_path", "{urdf}", "URDF .*broken.urdf does not load"),
     (
+        "fjrc_sim",
+        "robot.yaml",
+        "robot.plausibility.joint_limit_margin_rad",
+        -0.1,
+        "'robot.plausibility.joint_limit_margin_rad' must be >= 0",
+    ),
+    (
         "fjrc_controller",
         "controller.yaml",
         "watchdog.stale_after_periods",

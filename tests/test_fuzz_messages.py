@@ -6,9 +6,10 @@ independent oracle in this file calls valid. Node level: the controller and the 
 fed fuzzed messages over DDS in-process; they keep running, count every rejection, keep their
 last good data and never publish a non-finite number.
 
-"Absurd magnitude" is defined in ``fjrc_msgs_bridge.limits`` (positions 0.5 rad beyond the
-joint range, speeds over 3x the velocity limit, efforts over 3x the torque limit, references
-leaving the joint range or speed limit); finite commands of any size are clipped by the drive.
+"Absurd magnitude" is defined in ``fjrc_msgs_bridge.limits`` with the robot's plausibility bounds
+(``config/robot.yaml``: positions 0.5 rad beyond the joint range, speeds over 3x the velocity
+limit, efforts over 3x the torque limit; references leaving the joint range or speed limit);
+finite commands of any size are clipped by the drive.
 """
 
 from __future__ import annotations
@@ -32,24 +33,20 @@ from fjrc_controller.reference import SplineReference
 from fjrc_msgs_bridge.commands import command_from_msg, command_msg
 from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.joint_state import JointStateDecoder
-from fjrc_msgs_bridge.limits import (
-    EFFORT_LIMIT_FACTOR,
-    POSITION_MARGIN_RAD,
-    SPEED_LIMIT_FACTOR,
-    JointLimits,
-    StateBounds,
-)
+from fjrc_msgs_bridge.limits import JointLimits, StateBounds
 from fjrc_msgs_bridge.trajectory import reference_from_msg, trajectory_msg
 from fjrc_sim.config import config_dir, load_parameter_files
 from fjrc_sim.node import COMMAND_TOPIC, SimulatorNode
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
+from fjrc_sim.simulator import CHECKED_QUANTITIES, Simulator, read_configuration
 
 NAMES = [f"joint_{i}" for i in range(1, 7)]
 ROBOT = FlexibleJointRobot.build(
     RobotDescription.from_parameters(load_parameter_files([config_dir() / "robot.yaml"], "test"))
 )
 LIMITS = JointLimits.of_robot(ROBOT)
-BOUNDS = StateBounds.plausible(LIMITS)
+PLAUSIBILITY = ROBOT.description.plausibility
+BOUNDS = StateBounds.plausible(LIMITS, PLAUSIBILITY)
 Q0 = np.asarray(load_parameter_files([config_dir() / "simulator.yaml"], "fjrc_sim")["initial_q_rad"])
 STATE_CHECKS = {
     "joint_names",
@@ -153,10 +150,10 @@ def expected_state(msg: JointState) -> dict[str, np.ndarray] | None:
     fields = {"position": list(msg.position), "velocity": list(msg.velocity)}
     if len(msg.effort):
         fields["effort"] = list(msg.effort)
-    low = ROBOT.lower_limit_rad - POSITION_MARGIN_RAD
-    high = ROBOT.upper_limit_rad + POSITION_MARGIN_RAD
-    speed = SPEED_LIMIT_FACTOR * ROBOT.velocity_limit_rad_per_s
-    effort = EFFORT_LIMIT_FACTOR * ROBOT.description.drives.torque_limit_nm
+    low = ROBOT.lower_limit_rad - PLAUSIBILITY.joint_limit_margin_rad
+    high = ROBOT.upper_limit_rad + PLAUSIBILITY.joint_limit_margin_rad
+    speed = PLAUSIBILITY.speed_limit_factor * ROBOT.velocity_limit_rad_per_s
+    effort = PLAUSIBILITY.torque_limit_factor * ROBOT.description.drives.torque_limit_nm
     result = {}
     for name, values in fields.items():
         if len(values) != 6 or not all(math.isfinite(v) for v in values):
@@ -206,13 +203,38 @@ def test_one_decoder_follows_changing_name_orders(messages):
         check_decoded_state(decoder, msg)
 
 
-def test_state_bounds_admit_everything_the_simulator_publishes():
-    """The simulator stops before its state leaves its divergence bounds: ours must be at least as wide,
-    or a real state could be refused."""
-    divergence = load_parameter_files([config_dir() / "simulator.yaml"], "fjrc_sim")
-    assert POSITION_MARGIN_RAD >= divergence["divergence.joint_limit_margin_rad"]
-    assert SPEED_LIMIT_FACTOR >= divergence["divergence.speed_limit_factor"]
-    assert EFFORT_LIMIT_FACTOR >= divergence["divergence.elastic_torque_limit_factor"]
+@pytest.mark.parametrize("changed", [None, (0.2, 1.5, 2.0)], ids=["configured", "changed_in_robot_yaml"])
+def test_state_bounds_are_the_simulators_divergence_bounds(tmp_path, changed):
+    """The simulator stops before its state leaves its divergence bounds, so a receiver's bounds must
+    be the same numbers (narrower would refuse real states): both come from robot.plausibility.*,
+    and a new value there moves both."""
+    import yaml
+
+    document = yaml.safe_load((config_dir() / "robot.yaml").read_text())
+    robot = document["/**"]["ros__parameters"]["robot"]
+    robot["urdf_path"] = str(config_dir() / robot["urdf_path"])
+    if changed is not None:
+        keys = ("joint_limit_margin_rad", "speed_limit_factor", "torque_limit_factor")
+        robot["plausibility"] = dict(zip(keys, changed))
+    robot_yaml = tmp_path / "robot.yaml"
+    robot_yaml.write_text(yaml.safe_dump(document))
+    params = load_parameter_files([robot_yaml, config_dir() / "simulator.yaml"], "fjrc_sim")
+    simulator = Simulator(*read_configuration(params))
+    description = RobotDescription.from_parameters(load_parameter_files([robot_yaml], "fjrc_controller"))
+    bounds = StateBounds.plausible(JointLimits.of_robot(FlexibleJointRobot.build(description)), description.plausibility)
+    divergence = simulator.divergence_bounds
+    assert set(divergence) == set(CHECKED_QUANTITIES)
+    position, link_speed, motor_speed, elastic_torque = (divergence[name] for name in CHECKED_QUANTITIES)
+    np.testing.assert_allclose(position[0], bounds.position_low_rad, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(position[1], bounds.position_high_rad, rtol=0, atol=1e-12)
+    for low_high, bound in ((link_speed, bounds.speed_rad_per_s), (motor_speed, bounds.speed_rad_per_s),
+                            (elastic_torque, bounds.effort_nm)):
+        np.testing.assert_allclose(low_high[0], -bound, rtol=1e-15)
+        np.testing.assert_allclose(low_high[1], bound, rtol=1e-15)
+    if changed is not None:  # and they did move, to the new numbers
+        np.testing.assert_allclose(bounds.position_high_rad - ROBOT.upper_limit_rad, changed[0])
+        np.testing.assert_allclose(bounds.speed_rad_per_s, changed[1] * ROBOT.velocity_limit_rad_per_s)
+        np.testing.assert_allclose(bounds.effort_nm, changed[2] * ROBOT.description.drives.torque_limit_nm)
 
 
 @FAST

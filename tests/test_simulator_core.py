@@ -51,6 +51,11 @@ def test_stiffness_scale_takes_one_number_or_six():
         ({"initial_q_rad": [0.0, 2.0, 0.0, 0.0, 0.0, 0.0]}, "'initial_q_rad'.*outside the joint limits"),
         ({"hold.bandwidth_hz": 0.0}, "'hold.bandwidth_hz' must be > 0"),
         ({"plant.stifness_scale": 1.0}, "unknown parameter.*plant.stifness_scale"),
+        # the divergence bounds are the robot's plausibility bounds (config/robot.yaml)
+        ({"robot.plausibility.joint_limit_margin_rad": -0.1}, "'robot.plausibility.joint_limit_margin_rad' must be >= 0"),
+        ({"robot.plausibility.speed_limit_factor": 0.0}, "'robot.plausibility.speed_limit_factor' must be > 0"),
+        ({"robot.plausibility.torque_limit_factor": "3"}, "'robot.plausibility.torque_limit_factor' must be a number"),
+        ({"divergence.speed_limit_factor": 3.0}, "unknown parameter.*divergence.speed_limit_factor"),
     ],
 )
 def test_bad_parameters_are_rejected_naming_the_key(overrides, match):

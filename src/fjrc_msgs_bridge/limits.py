@@ -3,12 +3,13 @@
 "Absurd magnitude" is defined here, once, for every decoder that is given bounds:
 
 - a joint state (``/joint_states``, ``/motor_states``) is rejected when a position is more
-  than ``POSITION_MARGIN_RAD`` outside the URDF joint range, a speed exceeds
-  ``SPEED_LIMIT_FACTOR`` times the URDF velocity limit, or an effort exceeds
-  ``EFFORT_LIMIT_FACTOR`` times the drive torque limit. These are the simulator's default
-  divergence bounds (``config/simulator.yaml``, ``divergence.*``): the simulator never
-  publishes a state outside them (it stops first), so a state beyond them comes from a broken
-  or hostile publisher, never from the arm;
+  than ``joint_limit_margin_rad`` outside the URDF joint range, a speed exceeds
+  ``speed_limit_factor`` times the URDF velocity limit, or an effort exceeds
+  ``torque_limit_factor`` times the drive torque limit: the robot's plausibility bounds
+  (``config/robot.yaml``, ``robot.plausibility.*``, ``fjrc_sim.plausibility``), which are also
+  the simulator's divergence bounds. The simulator never publishes a state outside them (it
+  stops first), so a state beyond them comes from a broken or hostile publisher, never from
+  the arm;
 - a reference (``/effort_controller/joint_trajectory``) is rejected when its spline leaves the
   joint range or exceeds the velocity limit (checked at every knot and half-way between knots):
   a reference the arm must not follow is not absurd-but-clippable, it is refused.
@@ -25,10 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fjrc_msgs_bridge.errors import MessageRejected
-
-POSITION_MARGIN_RAD = 0.5
-SPEED_LIMIT_FACTOR = 3.0
-EFFORT_LIMIT_FACTOR = 3.0
+from fjrc_sim.plausibility import PlausibilityBounds
 
 
 @dataclass(frozen=True)
@@ -61,13 +59,14 @@ class StateBounds:
     effort_nm: np.ndarray
 
     @classmethod
-    def plausible(cls, limits: JointLimits) -> StateBounds:
-        """The bounds of the module docstring."""
+    def plausible(cls, limits: JointLimits, plausibility: PlausibilityBounds) -> StateBounds:
+        """The bounds of the module docstring: ``limits`` widened by ``plausibility`` (the
+        robot description's, ``RobotDescription.plausibility``)."""
         return cls(
-            position_low_rad=limits.lower_rad - POSITION_MARGIN_RAD,
-            position_high_rad=limits.upper_rad + POSITION_MARGIN_RAD,
-            speed_rad_per_s=SPEED_LIMIT_FACTOR * limits.velocity_rad_per_s,
-            effort_nm=EFFORT_LIMIT_FACTOR * limits.torque_nm,
+            position_low_rad=limits.lower_rad - plausibility.joint_limit_margin_rad,
+            position_high_rad=limits.upper_rad + plausibility.joint_limit_margin_rad,
+            speed_rad_per_s=plausibility.speed_limit_factor * limits.velocity_rad_per_s,
+            effort_nm=plausibility.torque_limit_factor * limits.torque_nm,
         )
 
     def check(self, field_name: str, values: np.ndarray) -> None:

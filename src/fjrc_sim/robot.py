@@ -17,6 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from fjrc_sim.config import ParameterError, ParameterReader, config_dir
+from fjrc_sim.plausibility import PlausibilityBounds
 
 N_JOINTS = 6
 
@@ -57,6 +58,7 @@ class RobotDescription:
     flange_frame: str
     payload: Payload
     drives: DriveParameters
+    plausibility: PlausibilityBounds  # how far past its limits a state may go (fjrc_sim.plausibility)
 
     @classmethod
     def from_parameters(cls, params: Mapping[str, Any] | ParameterReader) -> "RobotDescription":
@@ -96,6 +98,7 @@ class RobotDescription:
             flange_frame=read.string("robot.flange_frame"),
             payload=payload,
             drives=drives,
+            plausibility=PlausibilityBounds.from_parameters(read),
         )
 
     def with_payload_mass(self, mass_kg: float) -> "RobotDescription":

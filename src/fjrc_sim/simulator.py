@@ -19,7 +19,9 @@ charge of any transient).
 
 Divergence: after each period the state is checked for non-finite values and against
 bounds (joint range plus a margin, a multiple of the speed limits for link and motor, a
-multiple of the torque limits for the elastic torque). A failing step is not committed:
+multiple of the torque limits for the elastic torque): the robot's plausibility bounds
+(``config/robot.yaml``, ``robot.plausibility.*``, :mod:`fjrc_sim.plausibility`), the same
+numbers every node's state decoder uses. A failing step is not committed:
 :class:`SimulationDiverged` is raised with the reason, and the simulator keeps the last
 good state and refuses to advance further.
 """
@@ -50,6 +52,8 @@ MODES = ("lockstep", "realtime")
 # Poses sampled inside the joint limits, besides the initial one, when looking for the
 # stiffest mode: the wrist frequencies vary by 2x over the workspace (see fjrc_sim.modes).
 POSES_FOR_STIFFEST_MODE = 64
+# What the divergence check bounds, in the order of its rows (each one row per joint)
+CHECKED_QUANTITIES = ("link position [rad]", "link speed [rad/s]", "motor speed [rad/s]", "elastic torque [Nm]")
 
 
 class SimulationDiverged(RuntimeError):
@@ -75,13 +79,6 @@ class HoldGains:
 
 
 @dataclass(frozen=True)
-class DivergenceBounds:
-    joint_limit_margin_rad: float  # allowed excursion beyond the URDF joint range
-    speed_limit_factor: float  # |q'|, |theta'| <= factor * URDF velocity limit
-    elastic_torque_limit_factor: float  # |h| <= factor * drive torque limit
-
-
-@dataclass(frozen=True)
 class SimulatorConfig:
     """What ``config/simulator.yaml`` says (node ``fjrc_sim``), validated."""
 
@@ -93,7 +90,6 @@ class SimulatorConfig:
     plant: PlantScaling
     command_timeout_s: float  # realtime: hold after this long without a command (wall time)
     hold: HoldGains
-    divergence: DivergenceBounds
     duration_s: float  # stop at this sim time; 0 = run forever
     lockstep_republish_period_s: float  # lockstep: wall period of re-publishing until the first command
     diagnostics_period_s: float  # sim time between /diagnostics messages
@@ -123,13 +119,6 @@ class SimulatorConfig:
             hold=HoldGains(
                 bandwidth_hz=read.number("hold.bandwidth_hz", positive=True),
                 damping_ratio=read.number("hold.damping_ratio", positive=True),
-            ),
-            divergence=DivergenceBounds(
-                joint_limit_margin_rad=read.number("divergence.joint_limit_margin_rad", non_negative=True),
-                speed_limit_factor=read.number("divergence.speed_limit_factor", positive=True),
-                elastic_torque_limit_factor=read.number(
-                    "divergence.elastic_torque_limit_factor", positive=True
-                ),
             ),
             duration_s=read.number("duration_s", non_negative=True),
             lockstep_republish_period_s=read.number("lockstep_republish_period_s", positive=True),
@@ -265,6 +254,15 @@ class Simulator:
     def state(self) -> PlantState:
         return self.plant.state
 
+    @property
+    def divergence_bounds(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """``{quantity: (low, high)}``, each (6,), over :data:`CHECKED_QUANTITIES`: a step that
+        leaves them is refused (module docstring)."""
+        _, centre, half_width = self._bounds
+        low, high = centre - half_width, centre + half_width
+        rows = [slice(i * N_JOINTS, (i + 1) * N_JOINTS) for i in range(len(CHECKED_QUANTITIES))]
+        return {quantity: (low[r], high[r]) for quantity, r in zip(CHECKED_QUANTITIES, rows)}
+
     # -- stepping ---------------------------------------------------------------------
     def advance(self, command: np.ndarray) -> None:
         """One control period with motor torques ``command`` (6,), Nm, saturated per joint."""
@@ -320,7 +318,7 @@ class Simulator:
     def _divergence_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(check matrix, centre, half-width): the state is sane iff |C x - centre| <= half-width."""
         n = N_JOINTS
-        d = self.config.divergence
+        d = self.robot.description.plausibility
         eye, zero = np.eye(n), np.zeros((n, n))
         k = np.diag(self.robot.stiffness_nm_per_rad)
         # rows: q, q', theta', h = K (theta - q)
@@ -340,7 +338,7 @@ class Simulator:
                 (high - low) / 2 + d.joint_limit_margin_rad,
                 speed,
                 speed,
-                d.elastic_torque_limit_factor * self._torque_limit,
+                d.torque_limit_factor * self._torque_limit,
             ]
         )
         return matrix, centre, half_width
@@ -355,15 +353,9 @@ class Simulator:
         if not np.all(np.isfinite(x)):
             return "the plant state is not finite"
         names = self.robot.description.joint_names
-        quantities = (
-            "link position [rad]",
-            "link speed [rad/s]",
-            "motor speed [rad/s]",
-            "elastic torque [Nm]",
-        )
         value = matrix @ x
         index = int(np.argmax(deviation - half_width))
-        quantity, joint = quantities[index // N_JOINTS], names[index % N_JOINTS]
+        quantity, joint = CHECKED_QUANTITIES[index // N_JOINTS], names[index % N_JOINTS]
         return (
             f"{quantity} of {joint} is {value[index]:.4g}, outside "
             f"[{centre[index] - half_width[index]:.4g}, {centre[index] + half_width[index]:.4g}]"
