@@ -13,6 +13,11 @@ fjrc_controller:
     diagnostics_period_s: 1.0
     watchdog:
       stale_after_periods: 5
+      # tracking-error stop (supervisor.py): a joint this far from its reference while tracking
+      # holds the arm until a new reference. The run metrics' TRACKING LOST mark reads this value.
+      # ct_hinf's worst scenario peaks at 4e-4 rad (payload 0 kg); ct_rigid under +-30 % inertia
+      # runs away slowly inside the simulator's divergence bounds and is stopped here.
+      max_tracking_error_rad: 0.05
     hold:
       # motor-side PD of the hold command (gravity compensation at the hold position): the
       # pd_gravity gains, stable on every plant scenario

@@ -1,6 +1,9 @@
-"""The controller's supervisor: hold without reference or with stale state, reset on restart."""
+"""The controller's supervisor: hold without reference or with stale state, reset on restart,
+the tracking-error stop."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -28,12 +31,13 @@ class RecordingLaw:
         return np.full(6, 7.0), {"e": ref.q - q}
 
 
-def config() -> SupervisorConfig:
+def config(**changes) -> SupervisorConfig:
     return SupervisorConfig(
         control_period_s=1e-3,
         stale_after_periods=5,
         hold_stiffness_nm_per_rad=np.full(6, 2.0e4),
         hold_damping_nm_s_per_rad=np.full(6, 500.0),
+        **changes,
     )
 
 
@@ -117,12 +121,16 @@ def test_new_reference_resets_the_integral(nominal_robot):
         ("watchdog.stale_after_periods", 0, "stale_after_periods.*>= 1"),
         ("hold.stiffness_nm_per_rad", [1.0] * 5, "6 entries"),
         ("control_period_s", -1e-3, "> 0"),
+        ("watchdog.max_tracking_error_rad", 0.0, "'watchdog.max_tracking_error_rad' must be > 0"),
+        # a start guard wider than the stop would start tracking from an error that stops it
+        ("watchdog.max_start_error_rad", 0.06, "'watchdog.max_start_error_rad' .* must not exceed"),
     ],
 )
 def test_bad_supervisor_parameters_name_the_key(key, value, match):
     params = {
         "control_period_s": 1e-3,
         "watchdog.stale_after_periods": 5,
+        "watchdog.max_tracking_error_rad": 0.05,
         "hold.stiffness_nm_per_rad": [2.0e4] * 6,
         "hold.damping_nm_s_per_rad": [500.0] * 6,
     }
@@ -145,12 +153,18 @@ def test_a_law_that_uses_h_d_gets_the_exact_values_from_the_table(nominal_robot)
     law = DesiredTorqueLaw()
     supervisor = Supervisor(config(), law, nominal_robot)
     supervisor.set_reference(0.25, reference())
+    pairs = []
     for t in (0.25 + 0.137, 0.25 + 0.5, 0.25 + 0.999):
         ref = reference().sample(t - 0.25)
         supervisor.update(t, ref.q, ref.qd, ref.q, ref.qd, now_s=t)
         exact = DesiredTorqueModel(nominal_robot).evaluate(ref)
-        for got, want in ((law.desired.h, exact.h), (law.desired.h_dot, exact.h_dot), (law.desired.h_ddot, exact.h_ddot)):
-            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+        pairs.append([(law.desired.h, exact.h), (law.desired.h_dot, exact.h_dot), (law.desired.h_ddot, exact.h_ddot)])
+    # 1e-9 of each signal's size along the reference: near its end at rest h_dot and h_ddot are
+    # ~1e-10, where the reference's own sampling error (1e-12) already shows
+    for signal in zip(*pairs):
+        scale = max(np.abs(want).max() for _, want in signal)
+        for got, want in signal:
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * scale)
 
 
 def test_hold_keeps_the_arm_still_when_the_true_payload_differs(robot_description, nominal_robot):
@@ -174,3 +188,136 @@ def test_hold_keeps_the_arm_still_when_the_true_payload_differs(robot_descriptio
     # no step at entry beyond the model's own gravity error
     gravity_error = np.abs(nominal_robot.gravity(Q0) - empty.gravity(Q0))
     assert np.all(np.abs(first - empty.gravity(Q0)) <= gravity_error + 1e-6)
+
+
+# -- the tracking-error stop ------------------------------------------------------------------------
+MAX_TRACKING_ERROR_RAD = 0.05
+
+
+def tracking_supervisor(nominal_robot, law) -> Supervisor:
+    """Tracking reference() from t = 0, with the stop at MAX_TRACKING_ERROR_RAD and a start guard."""
+    supervisor = Supervisor(
+        config(max_tracking_error_rad=MAX_TRACKING_ERROR_RAD, max_start_error_rad=0.02), law, nominal_robot
+    )
+    supervisor.set_reference(0.0, reference())
+    return supervisor
+
+
+def tick_off_reference(supervisor: Supervisor, t: float, offset: np.ndarray):
+    """One tick with the arm at rest, ``offset`` (6,) rad from the reference at ``t``."""
+    q = reference().sample(t).q + offset
+    zeros = np.zeros(6)
+    return supervisor.update(t, q, zeros, q, zeros, now_s=t)
+
+
+def joint_offset(joint: int, value: float) -> np.ndarray:
+    offset = np.zeros(6)
+    offset[joint] = value
+    return offset
+
+
+def test_a_joint_beyond_the_tracking_bound_stops_tracking_and_holds_where_it_is(nominal_robot):
+    law = RecordingLaw()
+    supervisor = tracking_supervisor(nominal_robot, law)
+    assert tick_off_reference(supervisor, 0.100, np.zeros(6)).mode is Mode.TRACKING
+    calls = len(law.samples)
+    result = tick_off_reference(supervisor, 0.101, joint_offset(2, -0.051))
+    assert result.mode is Mode.HOLD_TRACKING_LOST and supervisor.mode is Mode.HOLD_TRACKING_LOST
+    assert len(law.samples) == calls  # the law no longer drives the arm
+    assert "joint 3" in result.event and "0.051 rad" in result.event and "at most 0.05" in result.event
+    # the hold of the measured pose: at rest with theta = q, gravity compensation at q alone
+    q = reference().sample(0.101).q + joint_offset(2, -0.051)
+    np.testing.assert_allclose(result.tau, nominal_robot.gravity(q), rtol=1e-12, atol=1e-9)
+
+
+def test_the_stop_is_latched_and_said_once_until_a_new_reference(nominal_robot):
+    law = RecordingLaw()
+    supervisor = tracking_supervisor(nominal_robot, law)
+    tick_off_reference(supervisor, 0.100, np.zeros(6))
+    assert tick_off_reference(supervisor, 0.101, joint_offset(4, 0.06)).event is not None
+    calls = len(law.samples)
+    # back on the reference, stale for a while, then fresh again, then the clock going back:
+    # still held, and nothing more said about the stop
+    later = [tick_off_reference(supervisor, 0.102 + 1e-3 * k, np.zeros(6)) for k in range(20)]
+    zeros, q = np.zeros(6), reference().sample(0.2).q
+    stale = supervisor.update(0.2, q, zeros, q, zeros, now_s=0.2 + 6e-3)
+    fresh = supervisor.update(0.201, q, zeros, q, zeros, now_s=0.201)
+    restarted = supervisor.update(0.0, reference().sample(0.0).q, zeros, reference().sample(0.0).q, zeros, 0.0)
+    assert stale.mode is Mode.HOLD_STALE_STATE
+    assert all(r.mode is Mode.HOLD_TRACKING_LOST for r in [*later, fresh, restarted])
+    assert all(r.event is None for r in [*later, stale, fresh])
+    assert "tracking lost" not in restarted.event  # only the restart is reported
+    assert len(law.samples) == calls
+
+
+def test_a_new_reference_releases_the_stop_through_the_start_guard(nominal_robot):
+    law = RecordingLaw()
+    supervisor = tracking_supervisor(nominal_robot, law)
+    tick_off_reference(supervisor, 0.100, np.zeros(6))
+    tick_off_reference(supervisor, 0.101, joint_offset(0, 0.2))
+    held = reference().sample(0.101).q + joint_offset(0, 0.2)
+    zeros = np.zeros(6)
+    # a new reference that starts 0.2 rad from the arm: the start guard keeps holding
+    supervisor.set_reference(0.102, reference())
+    far = supervisor.update(0.102, held, zeros, held, zeros, 0.102)
+    assert far.mode is Mode.HOLD_FAR_FROM_REFERENCE
+    # one that starts where the arm is: tracking again, with a fresh law
+    resets = law.resets
+    starts_at_arm = SplineReference(np.linspace(0.0, 1.0, 11), np.tile(held, (11, 1)))
+    supervisor.set_reference(0.103, starts_at_arm)
+    tracking = supervisor.update(0.103, held, zeros, held, zeros, 0.103)
+    assert tracking.mode is Mode.TRACKING and law.resets > resets
+    np.testing.assert_allclose(law.samples[-1][1].q, held)
+
+
+def test_no_stop_within_the_bound(nominal_robot):
+    law = RecordingLaw()
+    supervisor = tracking_supervisor(nominal_robot, law)
+    tick_off_reference(supervisor, 0.100, np.zeros(6))
+    # 0.9 x the bound on every joint in turn, for 100 ticks each
+    results = [
+        tick_off_reference(supervisor, 0.101 + 1e-3 * (100 * joint + k), joint_offset(joint, 0.9 * MAX_TRACKING_ERROR_RAD))
+        for joint in range(6)
+        for k in range(100)
+    ]
+    assert all(r.mode is Mode.TRACKING and r.event is None for r in results)
+
+
+def test_a_law_that_runs_away_is_stopped_and_the_arm_held():
+    """ct_rigid on the +30 % inertia plant (the simulator core, 165 kg) drifts off a reference that
+    holds the start pose (1.2 rad on joint 2 within 3 s without the stop, measured): with the
+    configured supervisor it ends in the tracking-error hold and the arm stays close to where it
+    tripped."""
+    from fjrc_controller.gains import ControllerGains
+    from fjrc_controller.laws import make_law
+    from fjrc_sim.config import config_dir, load_parameter_files
+    from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
+    from fjrc_sim.simulator import Simulator
+
+    params = load_parameter_files([config_dir() / "robot.yaml", config_dir() / "controller.yaml"], "fjrc_controller")
+    params["law"] = "ct_rigid"
+    read = ParameterReader(params)
+    nominal = FlexibleJointRobot.build(RobotDescription.from_parameters(read))
+    configured = SupervisorConfig.from_parameters(read)
+    supervisor = Supervisor(configured, make_law(ControllerGains.from_parameters(read), nominal), nominal)
+    simulator = Simulator.from_files([config_dir() / "scenarios" / "inertia_plus_30.yaml"])
+    q0 = simulator.state.q.copy()
+    supervisor.set_reference(0.0, SplineReference(np.linspace(0.0, 3.0, 7), np.tile(q0, (7, 1))))
+    events, held = [], []  # held: the link positions (6,) from the tick that tripped on
+    for _ in range(2000):  # 2 s
+        s = simulator.state
+        result = supervisor.update(simulator.time_s, s.q, s.v, s.theta, s.theta_dot, simulator.time_s)
+        if result.event:
+            events.append(result.event)
+        if result.mode is Mode.HOLD_TRACKING_LOST:
+            held.append(s.q.copy())
+        simulator.advance(result.tau)
+    assert supervisor.mode is Mode.HOLD_TRACKING_LOST
+    assert len(events) == 1 and "tracking lost" in events[0], events
+    print(events[0])
+    held = np.array(held)
+    # measured: tripped at 0.332 s on joint 5 (0.050 rad); then at most 5.1 mrad of motion, and at
+    # the end at rest (2.7e-5 rad/s)
+    assert np.abs(held[0] - q0).max() <= configured.max_tracking_error_rad + 0.005
+    assert np.abs(held - held[0]).max() < 0.02
+    assert np.abs(simulator.state.v).max() < 1e-3

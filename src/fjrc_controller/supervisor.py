@@ -26,6 +26,13 @@ not, so never turns a large position error into a torque step: the law only ever
 from an arm that is where the reference is. For the same reason a new reference that arrives
 while tracking and is that far from the arm now is refused, and tracking goes on (a controller
 restarted mid-run says ready again, and the trajectory node answers with a new start).
+
+Tracking-error stop: while tracking, a joint more than ``watchdog.max_tracking_error_rad`` from
+its reference (|q_ref - q|) means the law has lost the path (a slow run-away inside the
+simulator's divergence bounds, say): the supervisor switches to the hold
+(``hold_tracking_lost``) at the pose where it tripped, says once which joint, how far and the
+bound, and stays there, whatever the state does, until a new reference is set; tracking then
+starts again through the start guard.
 """
 
 from __future__ import annotations
@@ -39,7 +46,7 @@ import numpy as np
 from fjrc_controller.desired_torque import DesiredTorqueModel, DesiredTorqueTable
 from fjrc_controller.laws import ControlLaw
 from fjrc_controller.reference import ReferenceSample, SplineReference
-from fjrc_sim.config import ParameterReader
+from fjrc_sim.config import ParameterError, ParameterReader
 from fjrc_sim.robot import FlexibleJointRobot
 
 
@@ -54,6 +61,7 @@ class Mode(str, Enum):
     HOLD_NO_REFERENCE = "hold_no_reference"
     HOLD_STALE_STATE = "hold_stale_state"
     HOLD_FAR_FROM_REFERENCE = "hold_far_from_reference"
+    HOLD_TRACKING_LOST = "hold_tracking_lost"
 
 
 @dataclass(frozen=True)
@@ -63,10 +71,11 @@ class SupervisorConfig:
     hold_stiffness_nm_per_rad: np.ndarray
     hold_damping_nm_s_per_rad: np.ndarray
     max_start_error_rad: float = math.inf  # built directly: no guard unless asked for
+    max_tracking_error_rad: float = math.inf  # built directly: no tracking-error stop unless asked for
 
     @classmethod
     def from_parameters(cls, read: ParameterReader, n_joints: int = 6) -> "SupervisorConfig":
-        return cls(
+        config = cls(
             control_period_s=read.number("control_period_s", positive=True),
             stale_after_periods=read.integer("watchdog.stale_after_periods", minimum=1),
             hold_stiffness_nm_per_rad=read.vector("hold.stiffness_nm_per_rad", n_joints, positive=True),
@@ -74,7 +83,15 @@ class SupervisorConfig:
             max_start_error_rad=read.number(
                 "watchdog.max_start_error_rad", default=DEFAULT_MAX_START_ERROR_RAD, positive=True
             ),
+            max_tracking_error_rad=read.number("watchdog.max_tracking_error_rad", positive=True),
         )
+        if config.max_start_error_rad > config.max_tracking_error_rad:
+            # tracking would start from an error that stops it on the next tick
+            raise ParameterError(
+                f"'watchdog.max_start_error_rad' ({config.max_start_error_rad:g}) must not exceed "
+                f"'watchdog.max_tracking_error_rad' ({config.max_tracking_error_rad:g})"
+            )
+        return config
 
 
 @dataclass
@@ -102,6 +119,7 @@ class Supervisor:
         self._hold_theta: np.ndarray | None = None
         self._check_start = True  # the next tracking tick must pass the start guard
         self._clock_grace_ticks = 0  # ticks left without the stale check, after a restart
+        self._tracking_lost = False  # latched by the tracking-error stop until a new reference
         self.mode = Mode.HOLD_NO_REFERENCE
         self.restarts = 0
 
@@ -125,6 +143,7 @@ class Supervisor:
         if self._desired_model is not None:
             self._desired_table = DesiredTorqueTable(self._desired_model, reference, self.config.control_period_s)
         self._check_start = True
+        self._tracking_lost = False
         self.law.reset()
         return None
 
@@ -154,6 +173,8 @@ class Supervisor:
         self._clock_grace_ticks = max(0, self._clock_grace_ticks - 1)
         if stale:
             return self._hold(Mode.HOLD_STALE_STATE, q, theta, theta_dot, event)
+        if self._tracking_lost:
+            return self._hold(Mode.HOLD_TRACKING_LOST, q, theta, theta_dot, event)
         t_ref = self.reference_time(t)
         ref = self._reference.sample(t_ref)
         if self._check_start or self.mode is not Mode.TRACKING:
@@ -170,6 +191,16 @@ class Supervisor:
             self._check_start = False
             if self.mode is not Mode.TRACKING:
                 self.law.reset()
+        else:
+            error = np.abs(ref.q - q)
+            if error.max() > self.config.max_tracking_error_rad:
+                joint = int(np.argmax(error))
+                self._tracking_lost = True
+                event = (event + "; " if event else "") + (
+                    f"tracking lost at t = {t:.3f} s: joint {joint + 1} is {error[joint]:.3f} rad from its "
+                    f"reference (at most {self.config.max_tracking_error_rad:g}): holding until a new reference"
+                )
+                return self._hold(Mode.HOLD_TRACKING_LOST, q, theta, theta_dot, event)
         self.mode = Mode.TRACKING
         self._hold_q = None
         dt = self.config.control_period_s

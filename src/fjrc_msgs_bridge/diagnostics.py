@@ -2,7 +2,8 @@
 
 diagnostic_msgs/DiagnosticArray is what ROS tools (rqt_robot_monitor, the diagnostic
 aggregator) read; each node publishes one DiagnosticStatus named after itself whose
-key/values are its counters. The run metrics take the last one of each node from the bag.
+key/values are its counters and whose message is its state in a word (the controller's
+supervisor mode). The run metrics take the last one of each node from the bag.
 """
 
 from __future__ import annotations
@@ -41,3 +42,8 @@ def counters_from_msg(msg: DiagnosticArray) -> dict[str, dict[str, float]]:
                 continue
         result[status.name] = values
     return result
+
+
+def status_messages_from_msg(msg: DiagnosticArray) -> dict[str, str]:
+    """``{node_name: message}`` for every status in the message (the controller's is its mode)."""
+    return {status.name: status.message for status in msg.status}

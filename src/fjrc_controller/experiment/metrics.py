@@ -9,13 +9,23 @@ from typing import Any
 import numpy as np
 
 from fjrc_controller.experiment.series import RunSeries, load_run, tool_positions
-from fjrc_sim.config import config_dir, load_parameter_files
+from fjrc_controller.supervisor import Mode
+from fjrc_sim.config import ParameterReader, config_dir, load_parameter_files
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
+CONTROLLER_NODE = "fjrc_controller"  # its /diagnostics status message is the supervisor's mode
 
-# A joint this far from its reference has lost the path, even if the plant stays inside the
-# simulator's divergence bounds (a slow run-away); such runs are marked, never passed as results.
-TRACKING_LOST_RAD = 0.05
+
+def max_tracking_error_rad() -> float:
+    """A joint this far from its reference has lost the path, even if the plant stays inside the
+    simulator's divergence bounds (a slow run-away); such runs are marked, never passed as results.
+
+    The bound is the supervisor's tracking-error stop as configured (``config/controller.yaml``,
+    ``watchdog.max_tracking_error_rad``), so a run is marked exactly when the controller, with its
+    default configuration, stops it. A bag does not hold the controller's parameters: a run made
+    with another bound is still judged by the configured one."""
+    params = load_parameter_files([config_dir() / "controller.yaml"], CONTROLLER_NODE)
+    return ParameterReader(params, CONTROLLER_NODE).number("watchdog.max_tracking_error_rad", positive=True)
 
 
 def nominal_robot() -> FlexibleJointRobot:
@@ -40,6 +50,9 @@ def compute_metrics(run: RunSeries, robot: FlexibleJointRobot, *, scenario: str,
     errors = tracking_errors(run, robot)
     tool_norm = np.linalg.norm(errors["tool"], axis=1)
     joint = errors["joint"]
+    bound = max_tracking_error_rad()
+    beyond = np.abs(joint).max(axis=1) > bound
+    controller_mode = run.status_messages.get(CONTROLLER_NODE)
     rejected = {
         f"{node}.{key}": int(value)
         for node, values in run.counters.items()
@@ -61,7 +74,14 @@ def compute_metrics(run: RunSeries, robot: FlexibleJointRobot, *, scenario: str,
         "bag": str(run.bag),
         "bag_damage": run.damage,
         "samples": int(run.t_s.size),
-        "tracking_lost": bool(np.abs(joint).max() > TRACKING_LOST_RAD),
+        "max_tracking_error_rad": bound,
+        "tracking_lost": bool(beyond.any()),
+        # sim time of the first state beyond the bound: where the supervisor stopped tracking
+        "tracking_lost_at_s": float(run.t_s[np.argmax(beyond)]) if beyond.any() else None,
+        "controller_mode_at_end": controller_mode,
+        # the supervisor's tracking-error stop held the arm from then on (errors after it grow as
+        # the reference moves on without the arm: they measure the stop, not the law)
+        "stopped_tracking_lost": controller_mode == Mode.HOLD_TRACKING_LOST.value,
     }
     if law == "ct_hinf":
         from fjrc_controller.experiment.certificate_checks import certificate_metrics

@@ -67,6 +67,13 @@ def corner_statistics(run: RunSeries, errors: dict[str, np.ndarray]) -> dict[str
     }
 
 
+def stop_note(metrics: dict) -> str:
+    """What the table says of a run the supervisor's tracking-error stop ended."""
+    at_s = metrics.get("tracking_lost_at_s")
+    when = f" at t = {at_s:.3f} s" if at_s is not None else ""  # None: the run had another bound
+    return f"STOPPED: tracking lost{when} (sim time), then held"
+
+
 def results_table(metrics: dict[tuple[str, str], dict | None], scenarios: Sequence[str], laws: Sequence[str]) -> str:
     lines = [
         "| scenario | law | RMS tool error [mm] | max tool error [mm] | max torque [Nm] (joint) | L2 ratio | certified | note |",
@@ -81,7 +88,9 @@ def results_table(metrics: dict[tuple[str, str], dict | None], scenarios: Sequen
             torques = np.asarray(m["torque_max_nm"])
             joint = int(np.argmax(torques))
             note = "DIVERGED (stopped)" if m.get("diverged") else ""
-            if not note and m.get("tracking_lost"):
+            if not note and m.get("stopped_tracking_lost"):
+                note = stop_note(m)
+            elif not note and m.get("tracking_lost"):
                 note = f"TRACKING LOST (max joint error {max(m['joint_error_max_rad']):.2f} rad)"
             l2 = f"{m['l2_gain_ratio']:.3f}" if m.get("l2_gain_ratio") is not None else "-"
             cert = f"{m['certified_fraction']:.3f}" if m.get("certified_fraction") is not None else "-"

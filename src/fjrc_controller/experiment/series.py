@@ -16,7 +16,7 @@ from rclpy.serialization import deserialize_message
 from fjrc_controller.recording.bag_reader import read_bag
 from fjrc_controller.recording.schema import message_class
 from fjrc_controller.reference import SplineReference
-from fjrc_msgs_bridge.diagnostics import counters_from_msg
+from fjrc_msgs_bridge.diagnostics import counters_from_msg, status_messages_from_msg
 from fjrc_msgs_bridge.internals import internals_from_msg
 from fjrc_msgs_bridge.joint_state import JointStateDecoder
 from fjrc_msgs_bridge.trajectory import reference_from_msg
@@ -39,6 +39,7 @@ class RunSeries:
     internals_t_s: np.ndarray  # (K,)
     internals: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (K, 6)
     counters: dict[str, dict[str, float]] = field(default_factory=dict)
+    status_messages: dict[str, str] = field(default_factory=dict)  # node -> its last /diagnostics message
     damage: str | None = None
 
     def reference_at(self, t_s: np.ndarray) -> np.ndarray:
@@ -79,8 +80,10 @@ def load_run(bag_path: str | Path, robot_description: RobotDescription | None = 
     internals = [internals_from_msg(m) for m in _decode(bag.of_topic("/effort_controller/internals"), "std_msgs/msg/Float64MultiArray")]
     signal_names = list(internals[0][1]) if internals else []
     counters: dict[str, dict[str, float]] = {}
+    status_messages: dict[str, str] = {}
     for msg in _decode(bag.of_topic("/diagnostics"), "diagnostic_msgs/msg/DiagnosticArray"):
         counters.update(counters_from_msg(msg))
+        status_messages.update(status_messages_from_msg(msg))
     return RunSeries(
         bag=Path(bag_path),
         t_s=np.array([s.stamp_s for s in links]),
@@ -95,6 +98,7 @@ def load_run(bag_path: str | Path, robot_description: RobotDescription | None = 
         internals_t_s=np.array([t for t, _ in internals]),
         internals={name: np.array([sig[name] for _, sig in internals]) for name in signal_names},
         counters=counters,
+        status_messages=status_messages,
         damage=bag.damage,
     )
 

@@ -1,0 +1,78 @@
+"""Run metrics and the results table on runs made up here: tracking lost, and stopped for it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fjrc_controller.experiment.metrics import compute_metrics, max_tracking_error_rad
+from fjrc_controller.experiment.report import results_table
+from fjrc_controller.experiment.series import RunSeries
+from fjrc_controller.reference import SplineReference
+from fjrc_controller.supervisor import Mode
+from fjrc_sim.config import ParameterReader, config_dir, load_parameter_files
+
+Q0 = np.array([0.0, 0.3, -0.3, 0.0, -1.2, 0.0])
+PERIOD_S = 0.01
+TRIP_S = 0.8  # the made-up arm leaves the reference by the bound here
+
+
+def made_up_run(controller_mode: str, drift_rad_per_s: float) -> RunSeries:
+    """2 s of a reference moving joint 2 by 0.4 rad; the arm follows it exactly until 0.5 s, then
+    drifts off on joint 3 at ``drift_rad_per_s``; with ``hold_tracking_lost`` at the end it stands
+    still from the first state beyond the bound on, as the supervisor's stop would hold it."""
+    reference = SplineReference(np.linspace(0.0, 2.0, 11), Q0 + np.outer(np.linspace(0.0, 0.4, 11), np.eye(6)[1]))
+    t = np.arange(0.0, 2.0 + 1e-9, PERIOD_S)
+    q = np.array([reference.sample(time).q for time in t])
+    q[:, 2] += drift_rad_per_s * np.clip(t - 0.5, 0.0, None)
+    if controller_mode == Mode.HOLD_TRACKING_LOST.value:
+        beyond = np.abs(q - np.array([reference.sample(time).q for time in t])).max(axis=1) > max_tracking_error_rad()
+        q[np.argmax(beyond) :] = q[np.argmax(beyond)]
+    zeros = np.zeros_like(q)
+    return RunSeries(
+        bag=Path("made-up"),
+        t_s=t,
+        q=q,
+        v=zeros,
+        theta=q,
+        theta_dot=zeros,
+        elastic_torque=zeros,
+        command_nm=np.zeros((t.size, 6)),
+        reference_start_s=0.0,
+        reference=reference,
+        internals_t_s=np.empty(0),
+        status_messages={"fjrc_controller": controller_mode, "fjrc_sim": ""},
+    )
+
+
+def test_the_metrics_bound_is_the_supervisors_configured_stop():
+    params = load_parameter_files([config_dir() / "controller.yaml"], "fjrc_controller")
+    configured = ParameterReader(params).number("watchdog.max_tracking_error_rad")
+    assert max_tracking_error_rad() == configured == 0.05
+
+
+# reaches the bound 5 ms before TRIP_S: the first state beyond it is the one at TRIP_S
+LOSING_DRIFT_RAD_PER_S = 0.05 / (TRIP_S - 0.5 - 0.005)
+
+
+@pytest.mark.parametrize(
+    "mode, drift, lost, stopped, note",
+    [
+        (Mode.TRACKING.value, 0.9 * 0.05 / 1.5, False, False, ""),  # 0.9x the bound at the end
+        (Mode.TRACKING.value, LOSING_DRIFT_RAD_PER_S, True, False, "TRACKING LOST (max joint error 0.25 rad)"),
+        (Mode.HOLD_TRACKING_LOST.value, LOSING_DRIFT_RAD_PER_S, True, True, "STOPPED: tracking lost at t = 0.800 s"),
+    ],
+    ids=["within", "lost", "stopped"],
+)
+def test_a_run_is_marked_lost_or_stopped_from_the_errors_and_the_controllers_last_mode(
+    nominal_robot, mode, drift, lost, stopped, note
+):
+    metrics = compute_metrics(made_up_run(mode, drift), nominal_robot, scenario="made_up", law="ct_rigid")
+    assert metrics["tracking_lost"] is lost and metrics["stopped_tracking_lost"] is stopped
+    assert metrics["controller_mode_at_end"] == mode
+    assert metrics["tracking_lost_at_s"] == (pytest.approx(TRIP_S) if lost else None)
+    row = results_table({("made_up", "ct_rigid"): metrics}, ["made_up"], ["ct_rigid"]).splitlines()[-1]
+    table_note = row.split("|")[-2].strip()
+    assert table_note.startswith(note) and bool(table_note) == bool(note), row
