@@ -14,6 +14,6 @@ if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
     touch "$STAMP"
 fi
 export PATH="$ROOT/.venv/bin:$PATH"
-# DDS stays on this machine; each invocation gets its own domain unless the user set one.
+# DDS stays on this machine. The domain is left to the Python side unless the user set one: the
+# tests and fjrc-run/fjrc-report/fjrc-bench each take one of their own (fjrc_msgs_bridge/node_params.py).
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
-export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( ($$ % 100) + 100 ))}"

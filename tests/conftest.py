@@ -1,18 +1,21 @@
-"""Shared fixtures. DDS traffic of the tests stays on this machine and on a domain of its own."""
+"""Shared fixtures. DDS traffic of the tests stays on this machine and, unless ROS_DOMAIN_ID is
+set, on a domain of this session's own (the test range of fjrc_msgs_bridge.node_params.DOMAIN_IDS,
+disjoint from fjrc-run's and fjrc-bench's, reserved against concurrent sessions)."""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
+import pytest
+
+from fjrc_msgs_bridge.node_params import use_isolated_domain
+from fjrc_sim.config import config_dir, load_parameter_files
+from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
+
+# before any test creates an rclpy context (the domain is read when a context starts)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
-
-from pathlib import Path  # noqa: E402
-
-import pytest  # noqa: E402
-
-from fjrc_sim.config import config_dir, load_parameter_files  # noqa: E402
-from fjrc_sim.robot import FlexibleJointRobot, RobotDescription  # noqa: E402
+use_isolated_domain("test")
 
 
 @pytest.fixture(scope="session")

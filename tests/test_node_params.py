@@ -1,6 +1,13 @@
 import pytest
 
-from fjrc_msgs_bridge.node_params import node_name_of, node_specific_overrides, with_default_parameter_files
+from fjrc_msgs_bridge.node_params import (
+    DOMAIN_IDS,
+    isolated_domain_id,
+    node_name_of,
+    node_specific_overrides,
+    use_isolated_domain,
+    with_default_parameter_files,
+)
 from fjrc_sim.config import ParameterError, config_dir
 
 
@@ -57,3 +64,24 @@ def test_override_reaches_the_node(ros_context):
     finally:
         node.destroy_node()
         context.try_shutdown()
+
+
+def test_domain_ranges_are_disjoint_never_the_default_and_clear_of_ephemeral_ports():
+    run, test = set(DOMAIN_IDS["run"]), set(DOMAIN_IDS["test"])
+    assert not run & test and 0 not in run | test
+    # Fast DDS: domain d's ports from 7400 + 250 d (unicast + 10 + 2 per participant); Linux's
+    # ephemeral ports start at 32768: room for 50 participants on the highest id
+    assert max(run | test) <= 101 and 7400 + 250 * max(run | test) + 11 + 2 * 50 < 32768
+
+
+def test_a_reserved_domain_is_not_handed_out_again_while_held(tmp_path):
+    first = isolated_domain_id("test", tmp_path)
+    second = isolated_domain_id("test", tmp_path)  # the first one's flock is still held
+    assert first != second and {first, second} <= set(DOMAIN_IDS["test"])
+    assert isolated_domain_id("run", tmp_path) in DOMAIN_IDS["run"]
+
+
+def test_the_users_domain_is_kept_and_a_missing_one_is_filled_in():
+    assert use_isolated_domain("run", {"ROS_DOMAIN_ID": "7"}) == "7"
+    env: dict[str, str] = {}
+    assert int(use_isolated_domain("run", env)) in DOMAIN_IDS["run"] and env["ROS_DOMAIN_ID"]

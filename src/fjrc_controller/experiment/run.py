@@ -166,9 +166,7 @@ class _LoggedProcess:
 
 def run_processes(plan: RunPlan, wall_timeout_s: float) -> dict[str, int]:
     """The four nodes as separate processes; returns each node's exit code."""
-    env = dict(os.environ)
-    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 200))
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env = dict(os.environ)  # with the run's domain (main)
     logs = plan.out_dir / "logs"
     logs.mkdir(exist_ok=True)
     processes: dict[str, _LoggedProcess] = {}
@@ -265,7 +263,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ParameterError, FileExistsError) as error:
         print(f"fjrc-run: {error}", file=sys.stderr)
         return 2
-    print(f"fjrc-run: {plan.scenario.name} with {plan.law}, {plan.duration_s:.2f} s of sim time -> {plan.out_dir}")
+    # a domain of the run's own unless the user set one, for the node processes and in-process alike
+    from fjrc_msgs_bridge.node_params import use_isolated_domain
+
+    domain = use_isolated_domain("run")
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    print(
+        f"fjrc-run: {plan.scenario.name} with {plan.law}, {plan.duration_s:.2f} s of sim time -> {plan.out_dir} "
+        f"(ROS_DOMAIN_ID {domain})"
+    )
     started = time.monotonic()
     if not args.in_process:
         # SIGTERM takes the same way out as Ctrl-C: every node stopped, the bag finished
@@ -290,6 +296,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"tool error RMS {metrics['cartesian_error_rms_m'] * 1e3:.4f} mm, max {metrics['cartesian_error_max_m'] * 1e3:.4f} mm; "
             f"metrics in {plan.out_dir / 'metrics.json'}"
         )
+        if metrics["stopped_tracking_lost"]:
+            from fjrc_controller.experiment.report import stop_note
+
+            print(f"fjrc-run: {stop_note(metrics)}: the errors above measure the stop, not the law")
     if failed:
         print(f"fjrc-run: failed: {failed}", file=sys.stderr)
         return 1
