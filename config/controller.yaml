@@ -19,10 +19,14 @@ fjrc_controller:
       # runs away slowly inside the simulator's divergence bounds and is stopped here.
       max_tracking_error_rad: 0.05
     hold:
-      # motor-side PD of the hold command (gravity compensation at the hold position): the
-      # pd_gravity gains, stable on every plant scenario
-      stiffness_nm_per_rad: [8.0e+6, 5.0e+6, 1.25e+7, 2.0e+5, 2.0e+6, 1.0e+6]
-      damping_nm_s_per_rad: [48400.0, 96800.0, 51840.0, 1296.0, 2592.0, 7776.0]
+      # motor-side PD of the hold command (gravity compensation at the hold position): a 10 Hz
+      # critically damped motor loop, J (2 pi 10)^2 and 2 J (2 pi 10) with the drives' J, as the
+      # simulator's own drive hold. It must survive the command latency of a loaded realtime run:
+      # a kicked arm comes back to rest with 1 to 3 periods of delay (tests/test_supervisor.py),
+      # where the stiff pd_gravity gains used before diverged from 2 periods on. The price: under
+      # the whole payload missing from the model (165 kg) the held arm sags 3.9 mrad instead of 2.
+      stiffness_nm_per_rad: [9.55e+5, 9.55e+5, 5.12e+5, 5.12e+4, 5.12e+4, 1.92e+4]
+      damping_nm_s_per_rad: [3.04e+4, 3.04e+4, 1.63e+4, 1629.0, 1629.0, 611.0]
 
     # |Int(e)| clamp per joint (anti-windup). The largest integral the scenarios need is
     # 4e-4 rad s (payload 0 kg against the 165 kg model, joint 5): 12x headroom.

@@ -7,6 +7,12 @@ fjrc_sim:
     # the loop goes); realtime: a wall-clock timer at the control rate, last command held.
     mode: lockstep
     control_period_s: 0.001
+    # sim time between /clock messages (a whole number of control periods). The states carry
+    # their own stamps and the controller computes on those; /clock only drives the ROS time of
+    # the use_sim_time nodes (their timers, the trajectory's start time, the stale-state check).
+    # Every 10 ms: each /clock message costs every such node a callback, 3 deliveries a period
+    # at 1 kHz (fjrc-bench: the loop ran about 10 % faster than with /clock every period).
+    clock_period_s: 0.01
     # RK4 sub-steps per control period; 0 = the fewest that keep the damping RK4 adds to the
     # stiffest elastic mode of the simulated plant below auto_substeps_max_damping_ratio
     # (3 for the nominal 165 kg plant, 7 with no payload: see fjrc-sim --print-modes).

@@ -93,7 +93,7 @@ def test_the_one_pass_state_decoder_decides_as_the_field_by_field_one(nominal_ro
     from fjrc_msgs_bridge.limits import JointLimits, StateBounds
 
     names = list(nominal_robot.description.joint_names)
-    bounds = StateBounds.plausible(JointLimits.of_robot(nominal_robot))
+    bounds = StateBounds.plausible(JointLimits.of_robot(nominal_robot), nominal_robot.description.plausibility)
     fast, reference = (JointStateDecoder(names, require_effort=True, bounds=bounds) for _ in range(2))
     rng = np.random.default_rng(7)
 

@@ -22,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -33,7 +33,7 @@ from trajectory_msgs.msg import JointTrajectory
 from fjrc_controller.experiment.run import NODES, plan_run
 from fjrc_controller.experiment.run import main as run_main
 from fjrc_controller.laws import law_from_parameters
-from fjrc_controller.node import LATCHED, STATE_QOS, ControllerNode
+from fjrc_controller.node import LATCHED, ControllerNode
 from fjrc_controller.recording.bag_reader import BagError, read_bag
 from fjrc_controller.recording.recorder_node import RecorderNode
 from fjrc_controller.reference import SplineReference
@@ -49,6 +49,9 @@ from fjrc_sim.node import SimulatorNode
 from fjrc_sim.plant import FlexibleJointPlant
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 from fjrc_sim.simulator import Simulator
+
+# the tests' own endpoints: deep enough that a burst of the controller's output is never cut
+TEST_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 CONTROLLER_FILES = ("robot.yaml", "lmi.yaml", "controller.yaml")
 
@@ -128,8 +131,8 @@ class LossyRelay(Node):
         super().__init__("test_lossy_relay", context=context)
         self.drop_every = drop_every
         self.seen = self.dropped = 0
-        self.out = self.create_publisher(Float64MultiArray, "/effort_controller/commands", STATE_QOS)
-        self.create_subscription(Float64MultiArray, "/lossy/commands", self._forward, STATE_QOS)
+        self.out = self.create_publisher(Float64MultiArray, "/effort_controller/commands", TEST_QOS)
+        self.create_subscription(Float64MultiArray, "/lossy/commands", self._forward, TEST_QOS)
 
     def _forward(self, msg: Float64MultiArray) -> None:
         self.seen += 1
@@ -245,8 +248,8 @@ def test_a_state_answered_before_gets_the_same_command_and_no_new_computation(
     harness = add(Harness(ros_context, small_move(q0)))
     node = add(controller(ros_context, tmp_path))
     assert spin_until(executor, lambda: node.supervisor.has_reference)
-    link_pub = harness.create_publisher(JointState, "/joint_states", STATE_QOS)
-    motor_pub = harness.create_publisher(JointState, "/motor_states", STATE_QOS)
+    link_pub = harness.create_publisher(JointState, "/joint_states", TEST_QOS)
+    motor_pub = harness.create_publisher(JointState, "/motor_states", TEST_QOS)
     assert spin_until(
         executor, lambda: link_pub.get_subscription_count() >= 2 and motor_pub.get_subscription_count() >= 2
     )
@@ -411,7 +414,7 @@ class Probe(Node):
         self.commands = 0
         self.create_subscription(Clock, "/clock", self._on_clock, 10)
         self.create_subscription(
-            Float64MultiArray, "/effort_controller/commands", self._on_command, STATE_QOS
+            Float64MultiArray, "/effort_controller/commands", self._on_command, TEST_QOS
         )
 
     def _on_clock(self, msg: Clock) -> None:
@@ -666,15 +669,6 @@ class RunProbe(Probe):
         self.sim_time_ns = stamp
 
 
-# Across processes a command lands one or two periods after its state. The configured hold
-# (the pd_gravity gains) has no margin for that: with one period of delay it oscillates, with two
-# it diverges in 0.3 s (core check, reported). Realtime runs here hold with 40x softer gains.
-REALTIME_HOLD = {
-    "stiffness_nm_per_rad": [2.0e5, 2.0e5, 1.0e5, 1.0e4, 1.0e4, 5.0e3],
-    "damping_nm_s_per_rad": [4.0e3, 4.0e3, 2.0e3, 2.0e2, 2.0e2, 1.0e2],
-}
-
-
 def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> dict:
     """A process run (recorder, simulator in ``mode``, controller, and in lockstep the trajectory
     node); the controller is SIGKILLed (lockstep: 1.5 s into the motion; realtime: holding, 1.5 s
@@ -687,8 +681,6 @@ def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> d
     plan = plan_run("nominal", None, tmp_path / "run", 60.0)
     overrides = tmp_path / "fault_overrides.yaml"
     blocks = {"fjrc_sim": {"ros__parameters": {"mode": mode, "diagnostics_period_s": 0.1}}}
-    if mode == "realtime":
-        blocks["fjrc_controller"] = {"ros__parameters": {"hold": REALTIME_HOLD}}
     overrides.write_text(yaml.safe_dump(blocks))
     args = {spec.name: [*plan.ros_args(spec), "--params-file", str(overrides)] for spec in NODES}
     executables = {spec.name: spec.executable for spec in NODES}

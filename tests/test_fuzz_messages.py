@@ -23,12 +23,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from test_faults import controller_args, parameter_args
 from trajectory_msgs.msg import JointTrajectory
 
-from fjrc_controller.node import LATCHED, STATE_QOS, ControllerNode
+from fjrc_controller.node import LATCHED, ControllerNode
 from fjrc_controller.reference import SplineReference
 from fjrc_msgs_bridge.commands import command_from_msg, command_msg
 from fjrc_msgs_bridge.errors import MessageRejected
@@ -39,6 +40,9 @@ from fjrc_sim.config import config_dir, load_parameter_files
 from fjrc_sim.node import COMMAND_TOPIC, SimulatorNode
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 from fjrc_sim.simulator import CHECKED_QUANTITIES, Simulator, read_configuration
+
+# the tests' own endpoints: deep enough that a burst of the controller's output is never cut
+TEST_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 NAMES = [f"joint_{i}" for i in range(1, 7)]
 ROBOT = FlexibleJointRobot.build(
@@ -379,8 +383,8 @@ class Fuzzer(Node):
 
     def __init__(self, context) -> None:
         super().__init__("test_fuzzer", context=context)
-        self.link = self.create_publisher(JointState, "/joint_states", STATE_QOS)
-        self.motor = self.create_publisher(JointState, "/motor_states", STATE_QOS)
+        self.link = self.create_publisher(JointState, "/joint_states", TEST_QOS)
+        self.motor = self.create_publisher(JointState, "/motor_states", TEST_QOS)
         self.trajectory = self.create_publisher(
             JointTrajectory, "/effort_controller/joint_trajectory", LATCHED
         )
@@ -389,7 +393,7 @@ class Fuzzer(Node):
             Float64MultiArray,
             "/effort_controller/commands",
             lambda m: self.commands.append(list(m.data)),
-            STATE_QOS,
+            TEST_QOS,
         )
 
 

@@ -68,11 +68,15 @@ def test_bag_holds_what_the_nodes_sent_and_opens_in_rosbags(in_process_run):
 
     _, out = in_process_run
     counts: dict[str, int] = {}
+    clock_stamped_states, previous_ns = 0, None
     with AnyReader([out / "bag"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         for connection, _, raw in reader.messages():
             counts[connection.topic] = counts.get(connection.topic, 0) + 1
             if connection.topic == "/joint_states":
                 last_state = reader.deserialize(raw, connection.msgtype)
+                stamp_ns = last_state.header.stamp.sec * 1_000_000_000 + last_state.header.stamp.nanosec
+                clock_stamped_states += stamp_ns % 10_000_000 == 0 or stamp_ns == previous_ns
+                previous_ns = stamp_ns
     expected = {
         "/clock", "/joint_states", "/motor_states", "/effort_controller/commands", "/effort_controller/internals",
         "/effort_controller/joint_trajectory", "/effort_controller/ready", "/trajectory/tool_path", "/diagnostics",
@@ -82,8 +86,11 @@ def test_bag_holds_what_the_nodes_sent_and_opens_in_rosbags(in_process_run):
     metrics = json.loads((out / "metrics.json").read_text())
     sent = metrics["counters"]["fjrc_controller"]["commands_sent"]
     assert counts["/effort_controller/commands"] == sent
-    # lockstep: one state (and one /clock) per command, plus the initial state re-sent until the first one
-    assert counts["/joint_states"] == counts["/motor_states"] == counts["/clock"] >= sent
+    # lockstep: one state per command, plus the initial state re-sent until the first one; a
+    # /clock with each state whose stamp starts a clock period (config/simulator.yaml: 10 ms) and
+    # each re-sent one (a stalled loop, the initial state before the first command)
+    assert counts["/joint_states"] == counts["/motor_states"] >= sent
+    assert counts["/clock"] == clock_stamped_states >= metrics["duration_s"] / 0.01
     assert list(last_state.name) == [f"joint_{i}" for i in range(1, 7)]
     assert last_state.header.stamp.sec + last_state.header.stamp.nanosec * 1e-9 == pytest.approx(
         metrics["duration_s"], abs=0.2

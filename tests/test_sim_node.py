@@ -88,12 +88,16 @@ def loop(ros_context, tmp_path):
     executor.shutdown()
 
 
-def test_lockstep_loop_publishes_consistent_states_and_the_arm_stays_put(loop):
+@pytest.mark.parametrize("clock_period_s", [None, 0.001])  # None: the configured one (10 ms)
+def test_lockstep_loop_publishes_consistent_states_and_the_arm_stays_put(loop, clock_period_s):
     executor, make_simulator, make_compensator = loop
-    sim = make_simulator()
+    sim = make_simulator(**({} if clock_period_s is None else {"clock_period_s": clock_period_s}))
+    clock_period_ns = sim.config.clock_period_ns
     controller = make_compensator(sim.sim.robot)
     assert spin_until(
-        executor, lambda: min(len(controller.link), len(controller.motor), len(controller.clock)) >= 300
+        executor,
+        lambda: min(len(controller.link), len(controller.motor)) >= 300
+        and len(controller.clock) >= 300 * PERIOD_NS // clock_period_ns,
     )
 
     names = list(sim.sim.robot.description.joint_names)
@@ -116,8 +120,11 @@ def test_lockstep_loop_publishes_consistent_states_and_the_arm_stays_put(loop):
         np.testing.assert_allclose(link.effort, gravity, rtol=1e-9, atol=1e-6)
         np.testing.assert_allclose(motor.position, at_rest.theta, rtol=0, atol=1e-9)
         np.testing.assert_allclose(motor.effort, gravity, rtol=1e-9, atol=1e-6)  # the applied torque
-    # /clock goes out just before each state, with the same stamp
-    assert [nanoseconds_from_time(m.clock) for m in controller.clock[:300]] == stamps
+    # /clock goes out just before each state whose stamp starts a clock period and each
+    # re-published one (here the initial state, stamp 0), with the same stamp
+    clocks = [nanoseconds_from_time(m.clock) for m in controller.clock]
+    due = [stamp for stamp in stamps if stamp % clock_period_ns == 0]
+    assert clocks[: len(due)] == due and len(due) >= 300 * PERIOD_NS // clock_period_ns
 
 
 def test_lockstep_states_are_the_core_simulation_of_the_same_commands(loop):

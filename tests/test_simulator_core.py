@@ -50,6 +50,8 @@ def test_stiffness_scale_takes_one_number_or_six():
         ({"plant.damping_scale": "none"}, "'plant.damping_scale' must be a list of numbers"),
         ({"initial_q_rad": [0.0, 2.0, 0.0, 0.0, 0.0, 0.0]}, "'initial_q_rad'.*outside the joint limits"),
         ({"hold.bandwidth_hz": 0.0}, "'hold.bandwidth_hz' must be > 0"),
+        ({"clock_period_s": 0.0015}, "'clock_period_s' must be a whole number"),
+        ({"clock_period_s": 0.0}, "'clock_period_s' must be > 0"),
         ({"plant.stifness_scale": 1.0}, "unknown parameter.*plant.stifness_scale"),
         # the divergence bounds are the robot's plausibility bounds (config/robot.yaml)
         ({"robot.plausibility.joint_limit_margin_rad": -0.1}, "'robot.plausibility.joint_limit_margin_rad' must be >= 0"),

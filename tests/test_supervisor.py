@@ -184,10 +184,41 @@ def test_hold_keeps_the_arm_still_when_the_true_payload_differs(robot_descriptio
         result = supervisor.update(k * 1e-3, s.q, s.v, s.theta, s.theta_dot, k * 1e-3)
         first = result.tau if first is None else first
         plant.step(result.tau, 1e-3, 10)
-    assert np.abs(plant.state.q - Q0).max() < 2e-3
+    # the latency-tolerant 10 Hz hold sags 3.9 mrad under the whole payload's model error
+    assert np.abs(plant.state.q - Q0).max() < 5e-3
     # no step at entry beyond the model's own gravity error
     gravity_error = np.abs(nominal_robot.gravity(Q0) - empty.gravity(Q0))
     assert np.all(np.abs(first - empty.gravity(Q0)) <= gravity_error + 1e-6)
+
+
+@pytest.mark.parametrize("delay_periods", [1, 3])
+def test_the_configured_hold_brings_a_kicked_arm_back_to_rest_despite_command_latency(delay_periods):
+    """Realtime runs answer a state one or more periods late. The simulator core with the
+    controller's configured hold, each command applied ``delay_periods`` late, 200 Nm on every
+    motor for 20 ms: after 2 s the arm is back where it was and at rest (the stiff pd_gravity
+    gains used before diverged at 2 periods)."""
+    from fjrc_sim.config import config_dir, load_parameter_files
+    from fjrc_sim.robot import FlexibleJointRobot
+    from fjrc_sim.simulator import Simulator, read_configuration
+
+    simulator_config, description = read_configuration(
+        load_parameter_files([config_dir() / "robot.yaml", config_dir() / "simulator.yaml"], "fjrc_sim")
+    )
+    params = load_parameter_files([config_dir() / "controller.yaml"], "fjrc_controller")
+    nominal = FlexibleJointRobot.build(description)
+    law = RecordingLaw()  # never asked: there is no reference, the supervisor holds
+    supervisor = Supervisor(SupervisorConfig.from_parameters(ParameterReader(params)), law, nominal)
+    simulator = Simulator(simulator_config, description)
+    start = simulator.plant.state.q.copy()
+    in_flight = [simulator.applied_torque.copy()] * delay_periods
+    for k in range(2000):
+        s = simulator.plant.state
+        tau = supervisor.update(k * 1e-3, s.q, s.v, s.theta, s.theta_dot, k * 1e-3).tau
+        in_flight.append(tau + (200.0 if 100 <= k < 120 else 0.0))
+        simulator.advance(in_flight.pop(0))
+    assert supervisor.mode is Mode.HOLD_NO_REFERENCE and not law.samples
+    assert np.abs(simulator.plant.state.q - start).max() < 1e-4
+    assert np.abs(simulator.plant.state.v).max() < 1e-3
 
 
 # -- the tracking-error stop ------------------------------------------------------------------------

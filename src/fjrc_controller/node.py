@@ -50,7 +50,10 @@ from fjrc_sim.config import ParameterReader
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# Depth 1: the law always computes on the newest state. With a deeper queue a controller that
+# falls behind in realtime answers ever older states (measured: depth 10 held it 11 ms behind,
+# and that delay destabilised the arm); in lockstep only one state is ever in flight.
+STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 # What it publishes at the control rate: deep, so a subscriber that falls behind (the recorder)
 # still gets every message (reliable delivery only covers what the writer still holds), and
 # transient-local, so one that matches a restarted controller late (the recorder) gets its first
@@ -77,7 +80,8 @@ class ControllerNode(Node):
 
         self._names = description.joint_names
         self._limits = JointLimits.of_robot(self.nominal)
-        self._decoder = JointStateDecoder(self._names, bounds=StateBounds.plausible(self._limits))
+        bounds = StateBounds.plausible(self._limits, description.plausibility)
+        self._decoder = JointStateDecoder(self._names, bounds=bounds)
         self._link: JointSample | None = None
         self._motor: JointSample | None = None
         self.rejected: Counter[str] = Counter()

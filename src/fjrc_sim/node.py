@@ -1,8 +1,10 @@
 """``fjrc-sim``: the simulator node (``fjrc_sim``) around :class:`fjrc_sim.simulator.Simulator`.
 
-Subscribes ``/effort_controller/commands`` (6 motor torques); publishes ``/clock``, then
-``/joint_states`` (link side: q, q', elastic torque h) and ``/motor_states`` (motor side:
-theta, theta', applied torque), all stamped in simulated time, and its counters on
+Subscribes ``/effort_controller/commands`` (6 motor torques); publishes ``/clock`` (every
+``clock_period_s`` of sim time and with every re-published state, before the state of that
+instant), ``/joint_states`` (link
+side: q, q', elastic torque h) and ``/motor_states`` (motor side: theta, theta', applied
+torque), all stamped in simulated time, and its counters on
 ``/diagnostics``. The simulator is the clock source: it runs on wall time itself and refuses
 ``use_sim_time: true``.
 
@@ -181,6 +183,7 @@ class SimulatorNode(Node):
         self._duration_ns = round(self.config.duration_s * 1e9)
         self._diagnostics_period_ns = round(self.config.diagnostics_period_s * 1e9)
         self._next_diagnostics_ns = self._diagnostics_period_ns
+        self._next_clock_ns = 0
 
         qos = QoSProfile(depth=10)  # reliable: a lost state would stall the lockstep loop
         # Reliable only covers what the writer still holds: a subscriber that falls behind by more
@@ -248,7 +251,7 @@ class SimulatorNode(Node):
     def _republish_if_stalled(self) -> None:
         if self.sim.step_count == self._step_at_last_republish_check:
             self.republished_states += 1
-            self._publish_state()
+            self._publish_state(republished=True)
         self._step_at_last_republish_check = self.sim.step_count
 
     def _advance(self, command: np.ndarray | None) -> None:
@@ -277,7 +280,7 @@ class SimulatorNode(Node):
             self._publish_diagnostics()
 
     # -- publishing -------------------------------------------------------------------
-    def _publish_state(self) -> None:
+    def _publish_state(self, republished: bool = False) -> None:
         stamp = self.sim.time_ns
         x = self.sim.plant.state_vector
         n = N_JOINTS
@@ -285,7 +288,11 @@ class SimulatorNode(Node):
         elastic = self._stiffness * (theta - q)
         if self.realtime_stats is not None:
             self.realtime_stats.published(stamp, time.monotonic())
-        self._clock_pub.publish(self._clock_msg.fill(stamp))
+        # the first state of each clock period, and every re-published one: a stalled loop says
+        # its time again with its state
+        if stamp >= self._next_clock_ns or republished:
+            self._next_clock_ns = stamp + self.config.clock_period_ns
+            self._clock_pub.publish(self._clock_msg.fill(stamp))
         self._link_pub.publish(self._link_msg.fill(stamp, q, x[n : 2 * n], elastic))
         self._motor_pub.publish(self._motor_msg.fill(stamp, theta, x[3 * n :], self.sim.applied_torque))
 

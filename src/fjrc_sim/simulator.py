@@ -93,16 +93,27 @@ class SimulatorConfig:
     duration_s: float  # stop at this sim time; 0 = run forever
     lockstep_republish_period_s: float  # lockstep: wall period of re-publishing until the first command
     diagnostics_period_s: float  # sim time between /diagnostics messages
+    clock_period_s: float  # sim time between /clock messages, a whole number of control periods
 
     @property
     def control_period_ns(self) -> int:
         return round(self.control_period_s * 1e9)
+
+    @property
+    def clock_period_ns(self) -> int:
+        return round(self.clock_period_s * 1e9)
 
     @classmethod
     def from_parameters(cls, read: ParameterReader) -> SimulatorConfig:
         period = read.number("control_period_s", positive=True)
         if abs(period * 1e9 - round(period * 1e9)) > 1e-6:
             raise ParameterError(f"'control_period_s' must be a whole number of nanoseconds, got {period}")
+        clock_period = read.number("clock_period_s", positive=True)
+        periods = clock_period / period
+        if abs(periods - round(periods)) > 1e-9 or round(periods) < 1:
+            raise ParameterError(
+                f"'clock_period_s' must be a whole number (>= 1) of control periods ({period} s), got {clock_period}"
+            )
         return cls(
             mode=read.string("mode", choices=MODES),
             control_period_s=period,
@@ -123,6 +134,7 @@ class SimulatorConfig:
             duration_s=read.number("duration_s", non_negative=True),
             lockstep_republish_period_s=read.number("lockstep_republish_period_s", positive=True),
             diagnostics_period_s=read.number("diagnostics_period_s", positive=True),
+            clock_period_s=clock_period,
         )
 
 

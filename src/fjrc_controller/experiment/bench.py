@@ -31,14 +31,21 @@ ROS (``fjrc-run --no-report`` as a subprocess, output in ``<work>/logs``):
 - ``lockstep_rtf``: the four nodes of a run (recorder, simulator, trajectory, controller) in
   lockstep, ``in_process`` (``--in-process``) and ``processes``, for ``--lockstep-duration``
   s of sim time. The loop alone: sim time over wall time between the first and the last
-  advancing /clock message in the run's bag (the recorder's receipt stamps), so start-up,
+  advancing /joint_states message in the run's bag (the recorder's receipt stamps), so start-up,
   planning and shutdown are left out.
 - ``realtime_*``, ``deadline_miss_ratio``, ``latency_us_*``: a run as processes with the
   simulator in ``mode: realtime`` (1 kHz wall timer) for at least ``--realtime-duration`` s
   after the controller's first command, from the simulator's counters (``fjrc_sim.node``:
   the periods with a fresh command per wall second, the share of periods without one, and
   the wall time from a state's publication to the receipt of the command that answers it),
-  read from its last /diagnostics message in the bag.
+  read from its last /diagnostics message in the bag. ``realtime_in_process``: the same run with
+  the nodes composed in one process (``fjrc-run --in-process``), as a component container would.
+
+The machine:
+- ``python_slowdown_with_other_cpu_busy``: wall time of a fixed pure-Python workload while another
+  process spins on the other CPU, over the same alone. Near 2 on this machine: its two vCPUs share
+  one core's throughput, so nodes in separate processes that compute at the same time each run
+  at about half speed, which is why the loops across processes are slower than in one.
 """
 
 from __future__ import annotations
@@ -63,6 +70,7 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
+from fjrc_msgs_bridge.node_params import use_isolated_domain
 from fjrc_sim.config import ParameterReader, config_dir, load_parameter_files
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
@@ -494,24 +502,25 @@ def fjrc_run(args: list[str], log: Path, timeout_s: float) -> int:
             return -1
 
 
-def clock_series(bag_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(sim time, receipt wall time) of every /clock message in the bag, s."""
+def state_series(bag_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(stamp, receipt wall time) of every /joint_states message in the bag, s: the simulator
+    publishes one per period (/clock may come less often: ``clock_period_s``)."""
     from rclpy.serialization import deserialize_message
-    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
 
     from fjrc_controller.recording.bag_reader import read_bag
 
     sim, wall = [], []
-    for message in read_bag(bag_dir).of_topic("/clock"):
-        clock = deserialize_message(message.data, Clock).clock
-        sim.append(clock.sec + clock.nanosec * 1e-9)
+    for message in read_bag(bag_dir).of_topic("/joint_states"):
+        stamp = deserialize_message(message.data, JointState).header.stamp
+        sim.append(stamp.sec + stamp.nanosec * 1e-9)
         wall.append(message.log_time_ns * 1e-9)
     return np.array(sim), np.array(wall)
 
 
 def loop_rtf(bag_dir: Path) -> tuple[float, float]:
-    """(sim seconds per wall second, sim seconds) between the first and last advancing /clock."""
-    sim, wall = clock_series(bag_dir)
+    """(sim seconds per wall second, sim seconds) between the first and last advancing state."""
+    sim, wall = state_series(bag_dir)
     moving = sim > 0.0
     if moving.sum() < 2:
         return math.nan, 0.0
@@ -575,17 +584,21 @@ def bench_lockstep(sizes: Sizes, law: str, work: Path) -> dict[str, Any]:
     return result
 
 
-def bench_realtime(sizes: Sizes, law: str, work: Path) -> dict[str, Any]:
+def bench_realtime(sizes: Sizes, law: str, work: Path, in_process: bool = False) -> dict[str, Any]:
+    """The realtime figures of the issue (processes), or with ``in_process`` the same run with
+    the nodes composed in one process (``realtime_in_process``)."""
     scenario = config_dir() / "scenarios" / f"{SCENARIO}.yaml"
     document = yaml.safe_load(scenario.read_text()) or {}
     document.setdefault("fjrc_sim", {}).setdefault("ros__parameters", {})["mode"] = "realtime"
     realtime_scenario = work / f"{SCENARIO}_realtime.yaml"
     realtime_scenario.write_text(yaml.safe_dump(document))
-    out = work / "realtime"
+    name = "realtime_in_process" if in_process else "realtime"
+    out = work / name
     # sim time runs from the simulator's start: allow for the other nodes' start-up
     startup_allowance_s = 8.0
     code = fjrc_run(
-        [
+        (["--in-process"] if in_process else [])
+        + [
             "--scenario",
             str(realtime_scenario),
             "--law",
@@ -596,11 +609,23 @@ def bench_realtime(sizes: Sizes, law: str, work: Path) -> dict[str, Any]:
             "--duration",
             str(sizes.realtime_duration_s + startup_allowance_s),
         ],
-        work / "logs" / "realtime.log",
+        work / "logs" / f"{name}.log",
         timeout_s=120.0 + sizes.realtime_duration_s,
     )
     counters = last_counters(out / "bag", "fjrc_sim") if (out / "bag").exists() else {}
     window = counters.get("realtime_window_s", 0.0)
+    if in_process:
+        return {
+            name: {
+                "rate_hz": counters.get("control_rate_hz", math.nan),
+                "deadline_miss_ratio": counters.get("deadline_miss_ratio", math.nan),
+                "latency_us_p50": counters.get("command_latency_us_p50", math.nan),
+                "latency_us_p99": counters.get("command_latency_us_p99", math.nan),
+                "tick_rate_hz": counters.get("tick_rate_hz", math.nan),
+                "window_s": window,
+                "exit_code": code,
+            }
+        }
     return {
         "realtime_rate_hz": counters.get("control_rate_hz", math.nan),
         "realtime_tick_rate_hz": counters.get("tick_rate_hz", math.nan),
@@ -612,6 +637,32 @@ def bench_realtime(sizes: Sizes, law: str, work: Path) -> dict[str, Any]:
         "realtime_window_s": window,
         "realtime_run": {"exit_code": code, "window_at_least_requested": window >= sizes.realtime_duration_s},
     }
+
+
+def python_work(iterations: int) -> float:
+    """Seconds of a fixed pure-Python + small-numpy workload, the kind a node's tick is made of."""
+    vector = np.linspace(0.0, 1.0, 6)
+    started = time.perf_counter()
+    total = 0.0
+    for i in range(iterations):
+        total += float(np.dot(vector, vector)) + i * 0.5
+    return time.perf_counter() - started
+
+
+def bench_machine(sizes: Sizes) -> dict[str, Any]:
+    """How much one Python thread slows down while another process keeps the other CPU busy:
+    on this 2-vCPU machine the two seem to share one physical core, so processes that run at the
+    same time (the nodes of a run across processes) do not add throughput."""
+    iterations = 20_000  # about 40 ms here
+    alone = statistics.median(python_work(iterations) for _ in range(sizes.repeats))
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.2)
+        shared = statistics.median(python_work(iterations) for _ in range(sizes.repeats))
+    finally:
+        busy.kill()
+        busy.wait()
+    return {"python_slowdown_with_other_cpu_busy": shared / alone}
 
 
 # -- report --------------------------------------------------------------------------------
@@ -679,7 +730,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from fjrc_controller.experiment.scenario import Scenario
 
     law = args.law or Scenario.load(SCENARIO).law
-    os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 200))
+    use_isolated_domain("run")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="fjrc-bench-") as scratch:
@@ -691,6 +742,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             ("control laws", lambda: bench_laws(sizes, law)),
             ("LMI", lambda: bench_lmi(sizes)),
             ("bag writer", lambda: bench_bag(sizes, work)),
+            ("machine", lambda: bench_machine(sizes)),
         ]
         if args.skip_ros:
             results.update({key: None for key in ROS_KEYS})
@@ -698,6 +750,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             parts += [
                 ("lockstep runs", lambda: bench_lockstep(sizes, law, work)),
                 ("realtime run", lambda: bench_realtime(sizes, law, work)),
+                ("realtime run in one process", lambda: bench_realtime(sizes, law, work, in_process=True)),
             ]
         for name, part in parts:
             part_start = time.monotonic()
