@@ -431,9 +431,10 @@ def decoded(bag, topic: str, message_type) -> list:
 def check_complete_lockstep_record(bag) -> tuple[list[int], list[int]]:
     """Every state from 0 to the last is in the bag, and for (almost) every state the simulator
     advanced from, the command that answered it. Returns (state stamps, stamps whose command is
-    missing). Open issue: on this loaded machine the recorder misses a command now and then (1 of
-    3,600 in one run, a block of 370 after a controller restart in another), although both ends
-    are reliable and transient-local and the writer keeps 1000; the tests allow 0.1 % and print it."""
+    missing). Open issue: on this loaded machine the recorder missed a command now and then (1 of
+    3,600 in one run, a block of 370 after a controller restart in another: likely what a SIGKILLed
+    writer had sent while the recorder was behind, gone with it), with both ends reliable and
+    transient-local and the writer keeping 1,000 (now 10,000); the tests allow 0.1 % and print it."""
     stamps = sorted(
         {nanoseconds_from_time(m.header.stamp) for m in decoded(bag, "/joint_states", JointState)}
     )

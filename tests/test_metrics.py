@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fjrc_controller.experiment.metrics import compute_metrics, max_tracking_error_rad
+from fjrc_controller.experiment.metrics import compute_metrics, max_tracking_error_rad, tracking_errors
 from fjrc_controller.experiment.report import results_table
 from fjrc_controller.experiment.series import RunSeries
 from fjrc_controller.reference import SplineReference
@@ -76,3 +76,21 @@ def test_a_run_is_marked_lost_or_stopped_from_the_errors_and_the_controllers_las
     row = results_table({("made_up", "ct_rigid"): metrics}, ["made_up"], ["ct_rigid"]).splitlines()[-1]
     table_note = row.split("|")[-2].strip()
     assert table_note.startswith(note) and bool(table_note) == bool(note), row
+
+
+def test_a_stopped_run_is_tabled_with_its_errors_up_to_the_stop(nominal_robot):
+    """After the stop the reference moves on without the arm: those errors measure the stop, not
+    the law. The table gives RMS and max over the states up to the first one beyond the bound."""
+    run = made_up_run(Mode.HOLD_TRACKING_LOST.value, LOSING_DRIFT_RAD_PER_S)
+    metrics = compute_metrics(run, nominal_robot, scenario="made_up", law="ct_rigid")
+    until = run.t_s <= TRIP_S + 1e-9
+    errors = tracking_errors(run, nominal_robot)["tool"]
+    norm = np.linalg.norm(errors, axis=1)
+    assert metrics["cartesian_error_max_until_stop_m"] == pytest.approx(norm[until].max())
+    assert metrics["cartesian_error_rms_until_stop_m"] == pytest.approx(np.sqrt(np.mean(norm[until] ** 2)))
+    assert metrics["cartesian_error_max_until_stop_m"] < 0.5 * metrics["cartesian_error_max_m"]
+    row = results_table({("made_up", "ct_rigid"): metrics}, ["made_up"], ["ct_rigid"]).splitlines()[-1]
+    cells = [cell.strip() for cell in row.split("|")]
+    assert float(cells[3]) == pytest.approx(metrics["cartesian_error_rms_until_stop_m"] * 1e3, abs=1e-4)
+    assert float(cells[4]) == pytest.approx(metrics["cartesian_error_max_until_stop_m"] * 1e3, abs=1e-4)
+    assert cells[-2].endswith("errors up to the stop")

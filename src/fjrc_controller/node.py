@@ -55,11 +55,12 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 # and that delay destabilised the arm); in lockstep only one state is ever in flight.
 STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 # What it publishes at the control rate: deep, so a subscriber that falls behind (the recorder)
-# still gets every message (reliable delivery only covers what the writer still holds), and
+# still gets every message (reliable delivery only covers what the writer still holds: a reader
+# stalled 3 s under a 7,000-message burst lost 1,000 at depth 1,000, none at 10,000), and
 # transient-local, so one that matches a restarted controller late (the recorder) gets its first
-# commands too. Volatile subscribers (the simulator) never get old ones.
+# commands too. Volatile subscribers (the simulator) never get old ones. 10 s at 1 kHz, ~2 MB.
 OUTPUT_QOS = QoSProfile(
-    depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+    depth=10_000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
 
 

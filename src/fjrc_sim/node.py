@@ -70,7 +70,7 @@ from fjrc_sim.simulator import (
 )
 
 PARAMETER_FILES = ["simulator.yaml"]
-PUBLISHER_DEPTH = 1000  # states kept for slow subscribers: 1 s at 1 kHz
+PUBLISHER_DEPTH = 10_000  # states kept for slow subscribers (the recorder): 10 s at 1 kHz, ~3 MB a topic
 COMMAND_TOPIC = "/effort_controller/commands"
 
 

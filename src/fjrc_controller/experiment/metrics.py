@@ -83,6 +83,11 @@ def compute_metrics(run: RunSeries, robot: FlexibleJointRobot, *, scenario: str,
         # the reference moves on without the arm: they measure the stop, not the law)
         "stopped_tracking_lost": controller_mode == Mode.HOLD_TRACKING_LOST.value,
     }
+    if metrics["stopped_tracking_lost"] and beyond.any():
+        # what the law did until the stop: the table's figures for such a run
+        until = run.t_s <= metrics["tracking_lost_at_s"]
+        metrics["cartesian_error_rms_until_stop_m"] = float(np.sqrt(np.mean(tool_norm[until] ** 2)))
+        metrics["cartesian_error_max_until_stop_m"] = float(tool_norm[until].max())
     if law == "ct_hinf":
         from fjrc_controller.experiment.certificate_checks import certificate_metrics
 

@@ -71,7 +71,7 @@ def stop_note(metrics: dict) -> str:
     """What the table says of a run the supervisor's tracking-error stop ended."""
     at_s = metrics.get("tracking_lost_at_s")
     when = f" at t = {at_s:.3f} s" if at_s is not None else ""  # None: the run had another bound
-    return f"STOPPED: tracking lost{when} (sim time), then held"
+    return f"STOPPED: tracking lost{when} (sim time), then held; errors up to the stop"
 
 
 def results_table(metrics: dict[tuple[str, str], dict | None], scenarios: Sequence[str], laws: Sequence[str]) -> str:
@@ -92,10 +92,13 @@ def results_table(metrics: dict[tuple[str, str], dict | None], scenarios: Sequen
                 note = stop_note(m)
             elif not note and m.get("tracking_lost"):
                 note = f"TRACKING LOST (max joint error {max(m['joint_error_max_rad']):.2f} rad)"
+            rms, worst = m["cartesian_error_rms_m"], m["cartesian_error_max_m"]
+            if m.get("stopped_tracking_lost") and "cartesian_error_rms_until_stop_m" in m:
+                rms, worst = m["cartesian_error_rms_until_stop_m"], m["cartesian_error_max_until_stop_m"]
             l2 = f"{m['l2_gain_ratio']:.3f}" if m.get("l2_gain_ratio") is not None else "-"
             cert = f"{m['certified_fraction']:.3f}" if m.get("certified_fraction") is not None else "-"
             lines.append(
-                f"| {scenario} | {law} | {m['cartesian_error_rms_m'] * 1e3:.4f} | {m['cartesian_error_max_m'] * 1e3:.4f} "
+                f"| {scenario} | {law} | {rms * 1e3:.4f} | {worst * 1e3:.4f} "
                 f"| {torques[joint]:.0f} ({joint + 1}) | {l2} | {cert} | {note} |"
             )
     return "\n".join(lines) + "\n"
