@@ -11,6 +11,13 @@ fjrc_controller:
     control_period_s: 0.001
     publish_internals: true
     diagnostics_period_s: 1.0
+    # wall time a starting controller waits at most for the latched reference (and for its command
+    # publisher to match) before it answers states (fjrc_controller/node.py). A controller
+    # restarted mid-run that gives up first holds an arm still moving along the reference: the
+    # hold's damping brakes it at the torque limit. Discovery took more than 0.5 s here, and
+    # 2.55 s once under a parallel test run; meanwhile the loop waits (lockstep) or the drives
+    # hold the motors (realtime).
+    startup_wait_s: 5.0
     watchdog:
       stale_after_periods: 5
       # tracking-error stop (supervisor.py): a joint this far from its reference while tracking

@@ -303,6 +303,25 @@ def test_lockstep_loop_resumes_when_the_controller_is_replaced(ros_context, tmp_
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize("latched_reference", [False, True], ids=["first-start", "restart"])
+def test_a_starting_controller_waits_for_the_latched_reference_only_if_there_is_one(
+    ros_context, tmp_path, rig, latched_reference
+):
+    """With ``startup_wait_s`` far beyond the test's timeout, the controller must end its start-up
+    from what discovery tells it: a reference publisher that delivers nothing (a first start: the
+    trajectory node publishes only once the controller says ready) lets it hold and answer; one
+    with a latched reference (a restart) makes it track that reference from its first command."""
+    executor, add, remove = rig
+    q0 = start_pose()
+    add(Harness(ros_context, small_move(q0) if latched_reference else None))
+    add(simulator(ros_context, tmp_path))
+    late = add(controller(ros_context, tmp_path, startup_wait_s=600.0))
+    assert spin_until(executor, lambda: late.commands_sent > 0, timeout_s=60.0)
+    expected = Mode.TRACKING if latched_reference else Mode.HOLD_NO_REFERENCE
+    assert late.supervisor.mode is expected  # as of its first command (one callback per spin)
+
+
+@pytest.mark.ros
 def test_simulator_restart_resets_the_controller_and_the_run_repeats(ros_context, tmp_path, rig):
     """A restarted simulator starts again at t = 0 at rest: the controller detects the stamp going
     back, resets its integral and restarts the reference, so the second run repeats the first."""

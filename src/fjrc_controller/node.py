@@ -16,11 +16,12 @@ computed for it is sent again (``duplicate_states``), so a lockstep loop resumes
 sees each state once. Each command says which state it answers (``fjrc_msgs_bridge.commands``).
 
 Start: for up to ``startup_wait_s`` (wall) after start-up the node answers no state
-(``states_while_starting``) until it has a reference and its command publisher is matched with
-every subscriber discovery knows of (the simulator, the recorder). A controller restarted mid-run
-so takes over with the latched reference instead of first holding, which would brake an arm
-still moving along it (lockstep), and its first commands reach the recorder too; without a
-reference by then it holds, says ready, and the trajectory node starts the run.
+(``states_while_starting``) until its command publisher is matched with every subscriber
+discovery knows of (the simulator, the recorder) and it has a reference, or the reference's
+publisher has been matched for ``LATCHED_DELIVERY_S`` without delivering one (it has none yet: a
+first start). A controller restarted mid-run so takes over with the latched reference instead of
+first holding, which would brake an arm still moving along it, and its first commands reach the
+recorder too; without a reference it holds, says ready, and the trajectory node starts the run.
 """
 
 from __future__ import annotations
@@ -59,6 +60,9 @@ STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 # stalled 3 s under a 7,000-message burst lost 1,000 at depth 1,000, none at 10,000), and
 # transient-local, so one that matches a restarted controller late (the recorder) gets its first
 # commands too. Volatile subscribers (the simulator) never get old ones. 10 s at 1 kHz, ~2 MB.
+# a transient-local reader gets the writer's history within milliseconds of matching; a latched
+# reference not delivered this long after the match does not exist
+LATCHED_DELIVERY_S = 1.0
 OUTPUT_QOS = QoSProfile(
     depth=10_000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
@@ -75,8 +79,7 @@ class ControllerNode(Node):
         self.supervisor = Supervisor(SupervisorConfig.from_parameters(read), law, self.nominal)
         self._publish_internals = read.boolean("publish_internals", default=True)
         diagnostics_period_s = read.number("diagnostics_period_s", positive=True)
-        # a restarted process needed more than 0.5 s to discover the latched reference on this machine
-        startup_wait_s = read.number("startup_wait_s", default=2.0, non_negative=True)
+        startup_wait_s = read.number("startup_wait_s", non_negative=True)
         read.reject_unknown(["robot.", "lmi."])
 
         self._names = description.joint_names
@@ -91,6 +94,7 @@ class ControllerNode(Node):
         self.duplicate_states = 0
         self.states_while_starting = 0
         self._starting_until_s: float | None = time.monotonic() + startup_wait_s
+        self._reference_source_matched_s: float | None = None
         self._last_tick_stamp_ns: int | None = None
         self._last_command: bytes | None = None
         # serialized in and out (fjrc_msgs_bridge.serialized): rclpy's message conversions were
@@ -105,7 +109,9 @@ class ControllerNode(Node):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/joint_states", self._on_link_state, STATE_QOS, raw=True)
         self.create_subscription(JointState, "/motor_states", self._on_motor_state, STATE_QOS, raw=True)
-        self.create_subscription(JointTrajectory, "/effort_controller/joint_trajectory", self._on_trajectory, LATCHED)
+        self._trajectory_sub = self.create_subscription(
+            JointTrajectory, "/effort_controller/joint_trajectory", self._on_trajectory, LATCHED
+        )
         self.create_timer(diagnostics_period_s, self.publish_diagnostics)
         self.get_logger().info(f"law {self.law_name}; waiting for state and reference")
 
@@ -185,9 +191,17 @@ class ControllerNode(Node):
 
     def _started(self) -> bool:
         """Whether start-up is over (module docstring); once it is, it stays over."""
+        now_s = time.monotonic()
+        if self._reference_source_matched_s is None and self._trajectory_sub.get_publisher_count() > 0:
+            self._reference_source_matched_s = now_s
+        no_reference_to_come = (
+            self._reference_source_matched_s is not None
+            and now_s - self._reference_source_matched_s >= LATCHED_DELIVERY_S
+        )
         known = len(self.get_subscriptions_info_by_topic(self._command_pub.topic_name))
-        ready = self.supervisor.has_reference and self._command_pub.get_subscription_count() >= known
-        if ready or time.monotonic() >= self._starting_until_s:
+        outputs_matched = self._command_pub.get_subscription_count() >= known
+        ready = outputs_matched and (self.supervisor.has_reference or no_reference_to_come)
+        if ready or now_s >= self._starting_until_s:
             self._starting_until_s = None
         return self._starting_until_s is None
 
