@@ -43,9 +43,9 @@ ROS (``fjrc-run --no-report`` as a subprocess, output in ``<work>/logs``):
 
 The machine:
 - ``python_slowdown_with_other_cpu_busy``: wall time of a fixed pure-Python workload while another
-  process spins on the other CPU, over the same alone. Near 2 on this machine: its two vCPUs share
-  one core's throughput, so nodes in separate processes that compute at the same time each run
-  at about half speed, which is why the loops across processes are slower than in one.
+  process spins on the other CPU, over the same alone: 1.1 to 2.0 on this machine within an hour,
+  so nodes in separate processes that compute at the same time slow each other down, one reason
+  the loops across processes are slower than in one.
 """
 
 from __future__ import annotations
@@ -650,9 +650,9 @@ def python_work(iterations: int) -> float:
 
 
 def bench_machine(sizes: Sizes) -> dict[str, Any]:
-    """How much one Python thread slows down while another process keeps the other CPU busy:
-    on this 2-vCPU machine the two seem to share one physical core, so processes that run at the
-    same time (the nodes of a run across processes) do not add throughput."""
+    """How much one Python thread slows down while another process keeps the other CPU busy
+    (1.1x-2.0x on this 2-vCPU machine): what processes that compute at the same time (the nodes
+    of a run across processes) cost each other."""
     iterations = 20_000  # about 40 ms here
     alone = statistics.median(python_work(iterations) for _ in range(sizes.repeats))
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
