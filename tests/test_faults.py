@@ -695,9 +695,10 @@ def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> d
     in) and started again. Returns the bag, wall times (ns) of the kill and of the restart, the
     restarted controller's log and the torque limits.
 
-    Realtime runs go without a reference: four processes on this 2-core machine got the
-    controller to 50-80 commands/s with ct_hinf (90 % deadline misses, the simulator's own
-    counters), so a moving realtime loop is tested in-process instead."""
+    Realtime runs go without a reference: what is tested is the drives' hold and the take-over;
+    a moving realtime loop across processes runs late on this machine (commands 1.4-1.9 ms after
+    their state, 75-83 % deadline misses: README, performance), is measured by fjrc-bench, and is
+    tested in-process."""
     plan = plan_run("nominal", None, tmp_path / "run", 60.0)
     overrides = tmp_path / "fault_overrides.yaml"
     blocks = {"fjrc_sim": {"ros__parameters": {"mode": mode, "diagnostics_period_s": 0.1}}}

@@ -85,3 +85,17 @@ def test_the_users_domain_is_kept_and_a_missing_one_is_filled_in():
     assert use_isolated_domain("run", {"ROS_DOMAIN_ID": "7"}) == "7"
     env: dict[str, str] = {}
     assert int(use_isolated_domain("run", env)) in DOMAIN_IDS["run"] and env["ROS_DOMAIN_ID"]
+
+
+def test_a_throttled_log_line_is_due_once_per_period_and_key(monkeypatch):
+    import fjrc_msgs_bridge.node_params as node_params
+
+    now = [100.0]
+    monkeypatch.setattr(node_params.time, "monotonic", lambda: now[0])
+    throttle = node_params.LogThrottle()
+    assert throttle.due("hold", 2.0) and not throttle.due("hold", 2.0)
+    assert throttle.due("rejected", 2.0)  # keys are independent
+    now[0] += 1.999
+    assert not throttle.due("hold", 2.0)
+    now[0] += 0.001
+    assert throttle.due("hold", 2.0) and not throttle.due("hold", 2.0)

@@ -45,7 +45,7 @@ from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.internals import InternalsEncoder
 from fjrc_msgs_bridge.joint_state import JointSample, JointStateDecoder
 from fjrc_msgs_bridge.limits import JointLimits, StateBounds
-from fjrc_msgs_bridge.node_params import node_parameters, run_node
+from fjrc_msgs_bridge.node_params import LogThrottle, node_parameters, run_node
 from fjrc_msgs_bridge.trajectory import reference_from_msg
 from fjrc_sim.config import ParameterReader
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
@@ -89,6 +89,7 @@ class ControllerNode(Node):
         self._link: JointSample | None = None
         self._motor: JointSample | None = None
         self.rejected: Counter[str] = Counter()
+        self._log = LogThrottle()
         self.states_accepted = 0
         self.commands_sent = 0
         self.duplicate_states = 0
@@ -118,7 +119,8 @@ class ControllerNode(Node):
     # -- inputs -------------------------------------------------------------------------
     def _reject(self, topic: str, error: MessageRejected) -> None:
         self.rejected[f"rejected_{error.check}"] += 1
-        self.get_logger().warning(f"rejected a message on {topic}: {error}", throttle_duration_sec=1.0)
+        if self._log.due(f"rejected {topic}", 1.0):
+            self.get_logger().warning(f"rejected a message on {topic}: {error}")
 
     def _on_link_state(self, data: bytes) -> None:
         try:
@@ -174,7 +176,8 @@ class ControllerNode(Node):
         if result.event:
             self.get_logger().warning(result.event)
         if result.mode is not Mode.TRACKING:
-            self.get_logger().warning(f"{result.mode.value}: holding with gravity compensation", throttle_duration_sec=2.0)
+            if self._log.due(result.mode.value, 2.0):
+                self.get_logger().warning(f"{result.mode.value}: holding with gravity compensation")
         if not np.all(np.isfinite(result.tau)):
             # never turn bad numbers into motion: hold instead, and say so
             self.rejected["rejected_non_finite_command"] += 1

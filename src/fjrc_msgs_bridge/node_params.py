@@ -14,6 +14,7 @@ the user set none (:func:`use_isolated_domain`).
 from __future__ import annotations
 
 import fcntl
+import math
 import os
 import sys
 import tempfile
@@ -153,6 +154,23 @@ def make_executor(context: Context | None = None) -> Executor:
     if choice != "events":
         raise ValueError(f"FJRC_EXECUTOR must be 'events' or 'single', got {choice!r}")
     return cast(Executor, _EventsLoop(context))
+
+
+class LogThrottle:
+    """Whether a throttled log line is due: ``due(key, period_s)`` is true at most once per
+    ``period_s`` (wall) for each key. rclpy's ``throttle_duration_sec`` looks up the caller's frame
+    and source file on every call, throttled or not: about 0.8 ms here, more than a whole control
+    tick, paid on every tick of a hold or every rejected message of a burst."""
+
+    def __init__(self) -> None:
+        self._next_s: dict[str, float] = {}
+
+    def due(self, key: str, period_s: float) -> bool:
+        now_s = time.monotonic()
+        if now_s < self._next_s.get(key, -math.inf):
+            return False
+        self._next_s[key] = now_s + period_s
+        return True
 
 
 def default_parameter_files(node_files: Sequence[str]) -> list[Path]:

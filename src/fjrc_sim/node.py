@@ -54,7 +54,7 @@ from std_msgs.msg import Float64MultiArray
 from fjrc_msgs_bridge.commands import CommandDecoder
 from fjrc_msgs_bridge.diagnostics import ERROR, OK, WARN, diagnostics_msg
 from fjrc_msgs_bridge.errors import MessageRejected
-from fjrc_msgs_bridge.node_params import NodeStop, default_parameter_files, node_parameters, run_node
+from fjrc_msgs_bridge.node_params import LogThrottle, NodeStop, default_parameter_files, node_parameters, run_node
 from fjrc_msgs_bridge.serialized import ClockLayout, JointStateLayout
 from fjrc_sim.config import ParameterError, load_parameter_files
 from fjrc_sim.modes import elastic_modes, format_modes
@@ -179,6 +179,7 @@ class SimulatorNode(Node):
         self.config, description = read_node_configuration(node_parameters(self))
         self.sim = Simulator(self.config, description)
         self.rejected: Counter[str] = Counter()
+        self._log = LogThrottle()
         self._stiffness = self.sim.robot.stiffness_nm_per_rad
         self._duration_ns = round(self.config.duration_s * 1e9)
         self._diagnostics_period_ns = round(self.config.diagnostics_period_s * 1e9)
@@ -230,9 +231,8 @@ class SimulatorNode(Node):
             command, answers_ns = self._commands.decode(data)
         except MessageRejected as error:
             self.rejected[error.check] += 1
-            self.get_logger().warning(
-                f"rejected command ({error}); keeping the last good one", throttle_duration_sec=1.0
-            )
+            if self._log.due("rejected command", 1.0):
+                self.get_logger().warning(f"rejected command ({error}); keeping the last good one")
             return
         if self.realtime_stats is not None:
             now_s = time.monotonic()
