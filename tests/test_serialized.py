@@ -194,3 +194,7 @@ def test_the_internals_encoder_writes_internals_msg():
         }
     ragged = {"e": np.zeros(6), "m": np.zeros((2, 6))}  # not one row per signal: the message path
     assert deserialize_message(encoder.encode(1.0, ragged), Float64MultiArray) == internals_msg(1.0, ragged)
+    regular = {"e": np.ones(6), "m": np.full(6, 2.0)}  # the same names, now one row each: fast path
+    assert deserialize_message(encoder.encode(2.0, regular), Float64MultiArray) == internals_msg(2.0, regular)
+    three = {"e": np.ones(3), "m": np.zeros(3)}  # the same names for another number of joints
+    assert deserialize_message(encoder.encode(3.0, three), Float64MultiArray) == internals_msg(3.0, three)

@@ -51,6 +51,9 @@ from fjrc_sim.config import ParameterReader
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# A transient-local reader gets the writer's history within milliseconds of matching: a latched
+# reference not delivered this long after the match does not exist.
+LATCHED_DELIVERY_S = 1.0
 # Depth 1: the law always computes on the newest state. With a deeper queue a controller that
 # falls behind in realtime answers ever older states (measured: depth 10 held it 11 ms behind,
 # and that delay destabilised the arm); in lockstep only one state is ever in flight.
@@ -60,9 +63,6 @@ STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 # stalled 3 s under a 7,000-message burst lost 1,000 at depth 1,000, none at 10,000), and
 # transient-local, so one that matches a restarted controller late (the recorder) gets its first
 # commands too. Volatile subscribers (the simulator) never get old ones. 10 s at 1 kHz, ~2 MB.
-# a transient-local reader gets the writer's history within milliseconds of matching; a latched
-# reference not delivered this long after the match does not exist
-LATCHED_DELIVERY_S = 1.0
 OUTPUT_QOS = QoSProfile(
     depth=10_000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
@@ -99,7 +99,7 @@ class ControllerNode(Node):
         self._last_tick_stamp_ns: int | None = None
         self._last_command: bytes | None = None
         # serialized in and out (fjrc_msgs_bridge.serialized): rclpy's message conversions were
-        # about 40 % of this node's time per tick
+        # a third of this node's time per tick (py-spy)
         self._commands = CommandEncoder(len(self._names))
         self._internals = InternalsEncoder()
         self._ready_sent = False

@@ -59,22 +59,22 @@ def internals_from_msg(msg: Float64MultiArray) -> tuple[float, dict[str, np.ndar
 
 
 class InternalsEncoder:
-    """Serialized :func:`internals_msg` messages; one layout per set of signal names (a law keeps
-    its names, so after the first tick every message takes the fast path)."""
+    """Serialized :func:`internals_msg` messages; one layout per set of signal names and joint
+    count (a law keeps its signals, so after the first tick every message takes the fast path).
+    Signals that are not one row of joints each take the message path, as they come."""
 
     def __init__(self) -> None:
-        self._layouts: dict[tuple[str, ...], tuple[Float64MultiArrayLayout, int]] = {}
+        self._layouts: dict[tuple[tuple[str, ...], int], Float64MultiArrayLayout] = {}
 
     def encode(self, stamp_s: float, signals: Mapping[str, np.ndarray]) -> bytes:
-        names = tuple(signals)
-        cached = self._layouts.get(names)
-        values = [np.asarray(signals[name], dtype=float) for name in names]
-        if cached is None:
-            template = internals_msg(stamp_s, signals)  # checks that the signals stack
-            dims = [(dim.label, dim.size, dim.stride) for dim in template.layout.dim]
-            cached = Float64MultiArrayLayout(dims, template.layout.data_offset, len(template.data)), values[0].size
-            self._layouts[names] = cached
-        layout, n_joints = cached
-        if any(value.shape != (n_joints,) for value in values):
+        values = [np.asarray(value, dtype=float) for value in signals.values()]
+        n_joints = values[0].size if values else 0
+        if not values or any(value.shape != (n_joints,) for value in values):
             return serialize_message(internals_msg(stamp_s, signals))
+        key = (tuple(signals), n_joints)
+        layout = self._layouts.get(key)
+        if layout is None:
+            template = internals_msg(stamp_s, signals)
+            dims = [(dim.label, dim.size, dim.stride) for dim in template.layout.dim]
+            layout = self._layouts[key] = Float64MultiArrayLayout(dims, template.layout.data_offset, len(template.data))
         return layout.fill(np.concatenate([(float(stamp_s),), *values]))
