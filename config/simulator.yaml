@@ -10,8 +10,9 @@ fjrc_sim:
     # sim time between /clock messages (a whole number of control periods). The states carry
     # their own stamps and the controller computes on those; /clock only drives the ROS time of
     # the use_sim_time nodes (their timers, the trajectory's start time, the stale-state check).
-    # Every 10 ms: each /clock message costs every such node a callback, 3 deliveries a period
-    # at 1 kHz (fjrc-bench: the loop ran about 10 % faster than with /clock every period).
+    # Every 10 ms: each /clock message costs every such node a callback and a time update, 3
+    # deliveries a period at 1 kHz; with this change the in-process lockstep loop went from 0.92x
+    # to 1.70x real time between two fjrc-bench runs of one hour (README, performance).
     clock_period_s: 0.01
     # RK4 sub-steps per control period; 0 = the fewest that keep the damping RK4 adds to the
     # stiffest elastic mode of the simulated plant below auto_substeps_max_damping_ratio
