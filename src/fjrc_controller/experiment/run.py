@@ -299,7 +299,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if metrics["stopped_tracking_lost"]:
             from fjrc_controller.experiment.report import stop_note
 
-            print(f"fjrc-run: {stop_note(metrics)}: the errors above measure the stop, not the law")
+            until = ""
+            if "cartesian_error_rms_until_stop_m" in metrics:
+                until = (
+                    f" (RMS {metrics['cartesian_error_rms_until_stop_m'] * 1e3:.4f} mm, max "
+                    f"{metrics['cartesian_error_max_until_stop_m'] * 1e3:.4f} mm)"
+                )
+            print(f"fjrc-run: {stop_note(metrics)}{until}; the whole-run errors above include the hold after it")
     if failed:
         print(f"fjrc-run: failed: {failed}", file=sys.stderr)
         return 1
