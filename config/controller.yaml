@@ -18,6 +18,10 @@ fjrc_controller:
     # 2.55 s once under a parallel test run; meanwhile the loop waits (lockstep) or the drives
     # hold the motors (realtime).
     startup_wait_s: 5.0
+    # SCHED_FIFO priority of the node's threads, 0 = normal scheduling. For realtime runs (50, as
+    # the simulator's realtime_thread_priority): the node then sleeps between states. Not for
+    # lockstep, where it computes flat out with the simulator and would take a CPU from the rest.
+    thread_priority: 0
     watchdog:
       stale_after_periods: 5
       # tracking-error stop (supervisor.py): a joint this far from its reference while tracking

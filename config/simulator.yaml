@@ -33,6 +33,12 @@ fjrc_sim:
       damping_scale: 1.0     # one number or a list of 6
     # realtime mode: with no command for this long (wall time) the drives hold the motors
     command_timeout_s: 0.05
+    # realtime mode: SCHED_FIFO priority of the node's threads (0 = normal scheduling), as
+    # ros2_control's controller manager takes 50 for its loop; needs CAP_SYS_NICE or an rtprio
+    # limit, else a warning. Across processes here it turned 157-249 Hz of fresh commands with
+    # p99 latency 2.8-5.5 ms into 835-875 Hz, p99 1.25-1.33 ms (with the controller at 50 too). Not in
+    # lockstep: that loop computes flat out and would take a CPU from everything else.
+    realtime_thread_priority: 50
     hold:
       # motor-side position hold plus gravity through the springs (simulator.py docstring)
       bandwidth_hz: 10.0

@@ -99,3 +99,24 @@ def test_a_throttled_log_line_is_due_once_per_period_and_key(monkeypatch):
     assert not throttle.due("hold", 2.0)
     now[0] += 0.001
     assert throttle.due("hold", 2.0) and not throttle.due("hold", 2.0)
+
+
+def test_fifo_scheduling_covers_every_thread_of_the_process_or_says_why_not(monkeypatch):
+    """Recorded, not applied: SCHED_FIFO on the test process itself could starve the machine."""
+    import os
+
+    import fjrc_msgs_bridge.node_params as node_params
+
+    calls = []
+    monkeypatch.setattr(node_params.os, "sched_setscheduler", lambda tid, policy, param: calls.append((tid, policy, param.sched_priority)))
+    before = {int(task) for task in os.listdir("/proc/self/task")}
+    assert node_params.use_fifo_scheduling(50) is None
+    after = {int(task) for task in os.listdir("/proc/self/task")}
+    assert {tid for tid, _, _ in calls} >= before & after  # threads that lived throughout
+    assert all(policy == os.SCHED_FIFO and priority == 50 for _, policy, priority in calls)
+
+    def refuse(tid, policy, param):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(node_params.os, "sched_setscheduler", refuse)
+    assert "refused" in node_params.use_fifo_scheduling(50)

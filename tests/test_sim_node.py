@@ -195,9 +195,23 @@ def test_divergence_stops_publishing_and_exits_non_zero(loop):
     assert sim.sim.saturations[5] > 0
 
 
+@pytest.mark.parametrize("mode, requested", [("realtime", [50]), ("lockstep", [])])
+def test_a_realtime_simulator_asks_for_fifo_scheduling_and_a_lockstep_one_does_not(
+    loop, monkeypatch, mode, requested
+):
+    """Recorded, not applied (the test process must keep its normal priority)."""
+    import fjrc_sim.node as sim_node
+
+    asked = []
+    monkeypatch.setattr(sim_node, "use_fifo_scheduling", lambda priority: asked.append(priority) or "refused here")
+    _, make_simulator, _ = loop
+    make_simulator(mode=mode)
+    assert asked == requested
+
+
 def test_realtime_without_commands_holds_the_arm(loop):
     executor, make_simulator, make_compensator = loop
-    sim = make_simulator(mode="realtime")
+    sim = make_simulator(mode="realtime", realtime_thread_priority=0)  # the test process stays normal
     listener = make_compensator(sim.sim.robot)
     listener.answer = False
     assert spin_until(executor, lambda: len(listener.link) >= 30)

@@ -173,6 +173,23 @@ class LogThrottle:
         return True
 
 
+def use_fifo_scheduling(priority: int) -> str | None:
+    """Put every thread of this process (the executor's and the DDS threads) under SCHED_FIFO at
+    ``priority`` (1-99), as ros2_control's controller manager does for its loop (priority 50); threads
+    started later inherit it. Returns None, or why it could not (no CAP_SYS_NICE / rtprio limit):
+    the node then runs on, at normal priority, and should say so.
+
+    Only for nodes that sleep between periods: a FIFO thread that computes flat out (a lockstep
+    loop) would take a CPU from everything else on the machine.
+    """
+    try:
+        for task in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(task), os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as error:
+        return f"SCHED_FIFO priority {priority} refused ({error}); running at normal priority"
+    return None
+
+
 def default_parameter_files(node_files: Sequence[str]) -> list[Path]:
     """``config/robot.yaml`` followed by the node's own files, in that order."""
     return [config_dir() / "robot.yaml"] + [config_dir() / name for name in node_files]

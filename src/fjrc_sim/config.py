@@ -104,12 +104,16 @@ class ParameterReader:
             raise ParameterError(f"{self._source}: '{name}' must be true or false, got {value!r}")
         return value
 
-    def integer(self, name: str, default: int | None = None, minimum: int | None = None) -> int:
+    def integer(
+        self, name: str, default: int | None = None, minimum: int | None = None, maximum: int | None = None
+    ) -> int:
         value = self._get(name, default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise ParameterError(f"{self._source}: '{name}' must be an integer, got {value!r}")
         if minimum is not None and value < minimum:
             raise ParameterError(f"{self._source}: '{name}' must be >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            raise ParameterError(f"{self._source}: '{name}' must be <= {maximum}, got {value}")
         return value
 
     def number(

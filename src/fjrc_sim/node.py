@@ -17,7 +17,9 @@ torque), all stamped in simulated time, and its counters on
   without computing again (fjrc_controller.node). A command that says which state it answers
   (``fjrc_msgs_bridge.commands``) is applied only to that state: a late or re-sent one for a
   state already advanced past is dropped (``stale_commands``), so each state gets one command.
-- ``mode: realtime``: a wall timer at the control rate advances with the last command held;
+- ``mode: realtime``: the node's threads run under SCHED_FIFO at ``realtime_thread_priority``
+  (when the process may: else it says so and runs on), and a wall timer at the control rate
+  advances with the last command held;
   with none yet, or none for ``command_timeout_s``, the motors hold (simulator.py). Each tick
   advances sim time by exactly one period: a late tick delays sim time, it never skips.
   From the first command on, the node also measures the loop (:class:`RealtimeLoopStats`,
@@ -54,7 +56,14 @@ from std_msgs.msg import Float64MultiArray
 from fjrc_msgs_bridge.commands import CommandDecoder
 from fjrc_msgs_bridge.diagnostics import ERROR, OK, WARN, diagnostics_msg
 from fjrc_msgs_bridge.errors import MessageRejected
-from fjrc_msgs_bridge.node_params import LogThrottle, NodeStop, default_parameter_files, node_parameters, run_node
+from fjrc_msgs_bridge.node_params import (
+    LogThrottle,
+    NodeStop,
+    default_parameter_files,
+    node_parameters,
+    run_node,
+    use_fifo_scheduling,
+)
 from fjrc_msgs_bridge.serialized import ClockLayout, JointStateLayout
 from fjrc_sim.config import ParameterError, load_parameter_files
 from fjrc_sim.modes import elastic_modes, format_modes
@@ -211,6 +220,10 @@ class SimulatorNode(Node):
         self.realtime_stats: RealtimeLoopStats | None = None
         if self.config.mode == "realtime":
             self.realtime_stats = RealtimeLoopStats(self.config.control_period_ns)
+            if self.config.realtime_thread_priority:
+                refused = use_fifo_scheduling(self.config.realtime_thread_priority)
+                if refused:
+                    self.get_logger().warning(refused)
         self._step_at_last_republish_check = 0
         if self.config.mode == "lockstep":
             self.create_timer(self.config.lockstep_republish_period_s, self._republish_if_stalled)

@@ -94,6 +94,7 @@ class SimulatorConfig:
     lockstep_republish_period_s: float  # lockstep: wall period of re-publishing until the first command
     diagnostics_period_s: float  # sim time between /diagnostics messages
     clock_period_s: float  # sim time between /clock messages, a whole number of control periods
+    realtime_thread_priority: int  # realtime mode: SCHED_FIFO priority of the node's threads, 0 = none
 
     @property
     def control_period_ns(self) -> int:
@@ -135,6 +136,7 @@ class SimulatorConfig:
             lockstep_republish_period_s=read.number("lockstep_republish_period_s", positive=True),
             diagnostics_period_s=read.number("diagnostics_period_s", positive=True),
             clock_period_s=clock_period,
+            realtime_thread_priority=read.integer("realtime_thread_priority", minimum=0, maximum=99),
         )
 
 

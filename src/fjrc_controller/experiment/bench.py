@@ -34,7 +34,8 @@ ROS (``fjrc-run --no-report`` as a subprocess, output in ``<work>/logs``):
   advancing /joint_states message in the run's bag (the recorder's receipt stamps), so start-up,
   planning and shutdown are left out.
 - ``realtime_*``, ``deadline_miss_ratio``, ``latency_us_*``: a run as processes with the
-  simulator in ``mode: realtime`` (1 kHz wall timer) for at least ``--realtime-duration`` s
+  simulator in ``mode: realtime`` (1 kHz wall timer; simulator and controller at SCHED_FIFO
+  priority 50 where the process may, else each says so) for at least ``--realtime-duration`` s
   after the controller's first command, from the simulator's counters (``fjrc_sim.node``:
   the periods with a fresh command per wall second, the share of periods without one, and
   the wall time from a state's publication to the receipt of the command that answers it),
@@ -590,6 +591,9 @@ def bench_realtime(sizes: Sizes, law: str, work: Path, in_process: bool = False)
     scenario = config_dir() / "scenarios" / f"{SCENARIO}.yaml"
     document = yaml.safe_load(scenario.read_text()) or {}
     document.setdefault("fjrc_sim", {}).setdefault("ros__parameters", {})["mode"] = "realtime"
+    # the controller at the simulator's SCHED_FIFO priority (config/controller.yaml: for realtime runs)
+    controller = document.setdefault("fjrc_controller", {}).setdefault("ros__parameters", {})
+    controller.setdefault("thread_priority", 50)
     realtime_scenario = work / f"{SCENARIO}_realtime.yaml"
     realtime_scenario.write_text(yaml.safe_dump(document))
     name = "realtime_in_process" if in_process else "realtime"
