@@ -84,64 +84,6 @@ def test_realtime_loop_stats_take_an_unlabelled_command_as_the_answer_to_the_lat
     assert counters["command_latency_us_p50"] == 210.0
 
 
-def test_the_one_pass_state_decoder_decides_as_the_field_by_field_one(nominal_robot):
-    """2000 messages, valid and broken (names permuted or wrong, a field of the wrong length,
-    NaN or inf, a value out of bounds, no effort): decode() and the reference _decode_checked()
-    return the same sample or reject with the same check, on separate decoders."""
-    from fjrc_msgs_bridge.errors import MessageRejected
-    from fjrc_msgs_bridge.joint_state import JointStateDecoder, joint_state_msg
-    from fjrc_msgs_bridge.limits import JointLimits, StateBounds
-
-    names = list(nominal_robot.description.joint_names)
-    bounds = StateBounds.plausible(JointLimits.of_robot(nominal_robot), nominal_robot.description.plausibility)
-    fast, reference = (JointStateDecoder(names, require_effort=True, bounds=bounds) for _ in range(2))
-    rng = np.random.default_rng(7)
-
-    def outcome(decoder, msg):
-        try:
-            sample = decoder.decode(msg) if decoder is fast else decoder._decode_checked(msg)
-        except MessageRejected as error:
-            return error.check
-        arrays = (sample.position, sample.velocity, sample.effort)
-        return (sample.stamp_ns, *(tuple(a.tolist()) for a in arrays))
-
-    checks = set()
-    for i in range(2000):
-        order = rng.permutation(6) if i % 7 == 0 else np.arange(6)
-        fields = [rng.uniform(-1.0, 1.0, 6), rng.uniform(-1.0, 1.0, 6), rng.uniform(-500.0, 500.0, 6)]
-        kind = i % 6
-        if kind == 1:
-            fields[rng.integers(3)][rng.integers(6)] = rng.choice([np.nan, np.inf, -np.inf])
-        elif kind == 2:
-            fields[rng.integers(3)][rng.integers(6)] = rng.choice([-1.0, 1.0]) * 1e5
-        msg = joint_state_msg(i * 1e-3, [names[j] for j in order], *(f[order] for f in fields))
-        if kind == 3:
-            msg.velocity = list(fields[1][:5])
-        elif kind == 4 and i % 4 == 0:
-            msg.name = names[:5] + ["elbow"]
-        elif kind == 5 and i % 5 == 0:
-            msg.effort = []
-        result = outcome(fast, msg)
-        assert result == outcome(reference, msg)
-        checks.add(result if isinstance(result, str) else "accepted")
-    assert {"accepted", "non_finite", "field_size", "joint_names"} <= checks
-    assert any(check.endswith("_bounds") for check in checks)
-
-
-def test_a_valid_state_with_known_names_takes_the_one_pass_path(nominal_robot, monkeypatch):
-    from fjrc_msgs_bridge.joint_state import JointStateDecoder, joint_state_msg
-
-    names = list(nominal_robot.description.joint_names)
-    decoder = JointStateDecoder(names)
-    msg = joint_state_msg(1.0, names, np.zeros(6), np.zeros(6), np.ones(6))
-    decoder.decode(msg)  # learns the names
-    calls = []
-    original = decoder._decode_checked
-    monkeypatch.setattr(decoder, "_decode_checked", lambda m: calls.append(m) or original(m))
-    sample = decoder.decode(msg)
-    assert calls == [] and sample.stamp_ns == 1_000_000_000 and sample.effort.tolist() == [1.0] * 6
-
-
 ISSUE_KEYS = (
     "sim_step_us_median",
     "sim_rtf",

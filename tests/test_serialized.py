@@ -1,4 +1,5 @@
-"""The serialized fast paths (fjrc_msgs_bridge.serialized) say exactly what rclpy's messages say."""
+"""The state decoders' fast paths (the one-pass check, the serialized layouts of
+fjrc_msgs_bridge.serialized) decide exactly as the field-by-field path and rclpy's messages do."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from fjrc_msgs_bridge.commands import CommandDecoder, CommandEncoder, answered_s
 from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.internals import InternalsEncoder, internals_from_msg, internals_msg
 from fjrc_msgs_bridge.joint_state import JointStateDecoder, joint_state_msg
-from fjrc_msgs_bridge.limits import StateBounds
+from fjrc_msgs_bridge.limits import JointLimits, StateBounds
 from fjrc_msgs_bridge.serialized import ClockLayout, JointStateLayout
 
 NAMES = [f"joint_{i}" for i in range(1, 7)]
@@ -67,12 +68,66 @@ def test_the_clock_layout_writes_what_rclpy_reads():
         assert (clock.sec, clock.nanosec) == divmod(stamp_ns, 1_000_000_000)
 
 
+def mixed_state_messages(rng: np.random.Generator, count: int, names: list[str], reorder_every: int):
+    """``count`` JointStates, valid and broken: names permuted every ``reorder_every``-th message
+    (kept until the next), wrong or of the wrong length, a field too short or empty, NaN or inf,
+    a value out of any plausible bound, a negative stamp."""
+    order = np.arange(len(names))
+    for i in range(count):
+        if i % reorder_every == 0:
+            order = rng.permutation(len(names)) if i else order
+        fields = [rng.uniform(-1.0, 1.0, 6), rng.uniform(-1.0, 1.0, 6), rng.uniform(-500.0, 500.0, 6)]
+        kind = i % 7
+        if kind == 1:
+            fields[rng.integers(3)][rng.integers(6)] = rng.choice([np.nan, np.inf, -np.inf])
+        elif kind == 2:
+            fields[rng.integers(3)][rng.integers(6)] = rng.choice([-1.0, 1.0]) * 1e5
+        msg = joint_state_msg(i * 1e-3, [names[j] for j in order], *(f[order] for f in fields))
+        if kind == 3 and i % 3 == 0:
+            msg.velocity = list(fields[1][:5])
+        elif kind == 4 and i % 4 == 0:
+            msg.name = names[:5] + ["elbow"]
+        elif kind == 5 and i % 5 == 0:
+            msg.effort = []
+        elif kind == 6 and i % 2 == 0:
+            msg.header.stamp.sec = -1
+        yield msg
+
+
 def _outcome(decode, data_or_msg):
     try:
         sample = decode(data_or_msg)
     except MessageRejected as error:
         return error.check
     return (sample.stamp_ns, sample.position.tolist(), sample.velocity.tolist(), sample.effort.tolist())
+
+
+def test_the_one_pass_state_decoder_decides_as_the_field_by_field_one(nominal_robot):
+    """2000 messages of the same mix, the names changing every 7th: decode() and the reference
+    _decode_checked() return the same sample or reject with the same check, on separate decoders."""
+    names = list(nominal_robot.description.joint_names)
+    bounds = StateBounds.plausible(JointLimits.of_robot(nominal_robot), nominal_robot.description.plausibility)
+    fast, reference = (JointStateDecoder(names, require_effort=True, bounds=bounds) for _ in range(2))
+    rng = np.random.default_rng(7)
+    checks = set()
+    for msg in mixed_state_messages(rng, 2000, names, reorder_every=7):
+        result = _outcome(fast.decode, msg)
+        assert result == _outcome(reference._decode_checked, msg)
+        checks.add(result if isinstance(result, str) else "accepted")
+    assert {"accepted", "non_finite", "field_size", "joint_names"} <= checks
+    assert any(check.endswith("_bounds") for check in checks)
+
+
+def test_a_valid_state_with_known_names_takes_the_one_pass_path(nominal_robot, monkeypatch):
+    names = list(nominal_robot.description.joint_names)
+    decoder = JointStateDecoder(names)
+    msg = joint_state_msg(1.0, names, np.zeros(6), np.zeros(6), np.ones(6))
+    decoder.decode(msg)  # learns the names
+    calls = []
+    original = decoder._decode_checked
+    monkeypatch.setattr(decoder, "_decode_checked", lambda m: calls.append(m) or original(m))
+    sample = decoder.decode(msg)
+    assert calls == [] and sample.stamp_ns == 1_000_000_000 and sample.effort.tolist() == [1.0] * 6
 
 
 def test_the_serialized_state_decoder_decides_as_the_message_one():
@@ -87,23 +142,7 @@ def test_the_serialized_state_decoder_decides_as_the_message_one():
     serialized, reference = (JointStateDecoder(NAMES, bounds=bounds) for _ in range(2))
     rng = np.random.default_rng(11)
     checks = set()
-    for i in range(2000):
-        order = rng.permutation(6) if i % 97 == 0 else np.arange(6)  # runs of one order, then another
-        fields = [rng.uniform(-1.0, 1.0, 6), rng.uniform(-1.0, 1.0, 6), rng.uniform(-500.0, 500.0, 6)]
-        kind = i % 7
-        if kind == 1:
-            fields[rng.integers(3)][rng.integers(6)] = rng.choice([np.nan, np.inf, -np.inf])
-        elif kind == 2:
-            fields[rng.integers(3)][rng.integers(6)] = rng.choice([-1.0, 1.0]) * 1e5
-        msg = joint_state_msg(i * 1e-3, [NAMES[j] for j in order], *(f[order] for f in fields))
-        if kind == 3 and i % 3 == 0:
-            msg.velocity = list(fields[1][:5])
-        elif kind == 4 and i % 4 == 0:
-            msg.name = NAMES[:5] + ["elbow"]
-        elif kind == 5 and i % 5 == 0:
-            msg.effort = []
-        elif kind == 6 and i % 2 == 0:
-            msg.header.stamp.sec = -1
+    for i, msg in enumerate(mixed_state_messages(rng, 2000, NAMES, reorder_every=97)):
         result = _outcome(serialized.decode_serialized, serialize_message(msg))
         assert result == _outcome(reference.decode, msg), i
         checks.add(result if isinstance(result, str) else "accepted")
@@ -118,8 +157,8 @@ def test_a_state_laid_out_like_the_last_accepted_one_is_read_without_rclpy(monke
     first = joint_state_msg(1.0, NAMES[::-1], np.arange(6.0), np.zeros(6), np.ones(6))
     decoder.decode_serialized(serialize_message(first))  # learns this publisher's layout
     calls = []
-    original = joint_state.deserialize_message
-    monkeypatch.setattr(joint_state, "deserialize_message", lambda *a: calls.append(a) or original(*a))
+    original = joint_state.deserialized
+    monkeypatch.setattr(joint_state, "deserialized", lambda *a: calls.append(a) or original(*a))
     second = joint_state_msg(2.0, NAMES[::-1], np.arange(6.0), np.zeros(6), np.ones(6))
     sample = decoder.decode_serialized(serialize_message(second))
     assert calls == [] and sample.stamp_ns == 2_000_000_000
