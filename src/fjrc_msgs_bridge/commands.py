@@ -15,11 +15,10 @@ both give and take exactly what :func:`command_msg` and :func:`command_from_msg`
 from __future__ import annotations
 
 import numpy as np
-from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from fjrc_msgs_bridge.errors import MessageRejected
-from fjrc_msgs_bridge.serialized import Float64MultiArrayLayout
+from fjrc_msgs_bridge.serialized import Float64MultiArrayLayout, deserialized
 
 ANSWERS_PREFIX = "answers_stamp_ns:"
 STAMP_DIGITS = 19  # int64 nanoseconds
@@ -83,8 +82,5 @@ class CommandDecoder:
         fast = self._layout.read(data)
         if fast is not None and np.isfinite(fast[0]).all():
             return fast[0].copy(), fast[1]
-        try:
-            msg = deserialize_message(data, Float64MultiArray)
-        except Exception as error:  # rclpy raises RMWError, from its private binding module
-            raise MessageRejected("malformed", f"{len(data)} bytes that are no Float64MultiArray: {error}") from None
+        msg = deserialized(data, Float64MultiArray)
         return command_from_msg(msg, self._size), answered_stamp_ns(msg)

@@ -13,12 +13,11 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.limits import StateBounds
-from fjrc_msgs_bridge.serialized import JointStateLayout
+from fjrc_msgs_bridge.serialized import JointStateLayout, deserialized
 from fjrc_msgs_bridge.stamps import nanoseconds_from_time, time_msg
 
 
@@ -91,10 +90,7 @@ class JointStateDecoder:
                 self._low is None or ((values >= self._low) & (values <= self._high)).all()
             ):
                 return JointSample(stamp_ns=stamp_ns, position=values[0], velocity=values[1], effort=values[2])
-        try:
-            msg = deserialize_message(data, JointState)
-        except Exception as error:  # rclpy raises RMWError, from its private binding module
-            raise MessageRejected("malformed", f"{len(data)} bytes that are no JointState: {error}") from None
+        msg = deserialized(data, JointState)
         sample = self.decode(msg)
         if sample.effort.size and (layout is None or not layout.matches(data)):
             try:

@@ -25,14 +25,27 @@ import struct
 from collections.abc import Sequence
 
 import numpy as np
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from fjrc_msgs_bridge.errors import MessageRejected
+
 _NS = 1_000_000_000
 _ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR, little endian, no options
 _HEADER = len(_ENCAPSULATION)  # CDR alignment counts from the end of the encapsulation header
+
+
+def deserialized(data: bytes, message_type: type):
+    """rclpy's message object for ``data``: the path of every message that no layout here reads;
+    bytes that are no such message raise ``MessageRejected("malformed", ...)``."""
+    try:
+        return deserialize_message(data, message_type)
+    except Exception as error:  # rclpy raises RMWError, from its private binding module
+        raise MessageRejected(
+            "malformed", f"{len(data)} bytes that are no {message_type.__name__}: {error}"
+        ) from None
 
 
 class _Layout:

@@ -492,6 +492,12 @@ def bench_bag(sizes: Sizes, work: Path) -> dict[str, Any]:
 
 
 # -- ROS benchmarks (fjrc-run as a subprocess) -------------------------------------------------
+def run_args(scenario: str, law: str, out: Path, duration_s: float, in_process: bool) -> list[str]:
+    """``fjrc-run`` arguments of one measured run: no report, ``duration_s`` of sim time."""
+    args = ["--scenario", scenario, "--law", law, "--out", str(out), "--no-report", "--duration", str(duration_s)]
+    return args + (["--in-process"] if in_process else [])
+
+
 def fjrc_run(args: list[str], log: Path, timeout_s: float) -> int:
     executable = Path(sys.executable).with_name("fjrc-run")
     with log.open("w") as out:
@@ -506,15 +512,16 @@ def fjrc_run(args: list[str], log: Path, timeout_s: float) -> int:
 def state_series(bag_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     """(stamp, receipt wall time) of every /joint_states message in the bag, s: the simulator
     publishes one per period (/clock may come less often: ``clock_period_s``)."""
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
     from fjrc_controller.recording.bag_reader import read_bag
+    from fjrc_msgs_bridge.joint_state import JointStateDecoder
 
+    names = RobotDescription.from_parameters(
+        load_parameter_files([config_dir() / "robot.yaml"], "fjrc_controller")
+    ).joint_names
+    decoder = JointStateDecoder(names)
     sim, wall = [], []
     for message in read_bag(bag_dir).of_topic("/joint_states"):
-        stamp = deserialize_message(message.data, JointState).header.stamp
-        sim.append(stamp.sec + stamp.nanosec * 1e-9)
+        sim.append(decoder.decode_serialized(message.data).stamp_s)
         wall.append(message.log_time_ns * 1e-9)
     return np.array(sim), np.array(wall)
 
@@ -545,23 +552,12 @@ def last_counters(bag_dir: Path, node: str) -> dict[str, float]:
 
 def bench_lockstep(sizes: Sizes, law: str, work: Path) -> dict[str, Any]:
     result: dict[str, Any] = {"lockstep_rtf": {}, "lockstep_runs": {}}
-    for where, extra in (("in_process", ["--in-process"]), ("processes", [])):
+    for where in ("in_process", "processes"):
         rtfs, runs = [], []
         for repeat in range(sizes.lockstep_repeats):
             out = work / f"lockstep_{where}_{repeat}"
             code = fjrc_run(
-                [
-                    "--scenario",
-                    SCENARIO,
-                    "--law",
-                    law,
-                    "--out",
-                    str(out),
-                    "--no-report",
-                    "--duration",
-                    str(sizes.lockstep_duration_s),
-                    *extra,
-                ],
+                run_args(SCENARIO, law, out, sizes.lockstep_duration_s, in_process=where == "in_process"),
                 work / "logs" / f"lockstep_{where}_{repeat}.log",
                 timeout_s=300.0,
             )
@@ -601,18 +597,7 @@ def bench_realtime(sizes: Sizes, law: str, work: Path, in_process: bool = False)
     # sim time runs from the simulator's start: allow for the other nodes' start-up
     startup_allowance_s = 8.0
     code = fjrc_run(
-        (["--in-process"] if in_process else [])
-        + [
-            "--scenario",
-            str(realtime_scenario),
-            "--law",
-            law,
-            "--out",
-            str(out),
-            "--no-report",
-            "--duration",
-            str(sizes.realtime_duration_s + startup_allowance_s),
-        ],
+        run_args(str(realtime_scenario), law, out, sizes.realtime_duration_s + startup_allowance_s, in_process),
         work / "logs" / f"{name}.log",
         timeout_s=120.0 + sizes.realtime_duration_s,
     )
