@@ -450,10 +450,11 @@ def decoded(bag, topic: str, message_type) -> list:
 def check_complete_lockstep_record(bag) -> tuple[list[int], list[int]]:
     """Every state from 0 to the last is in the bag, and for (almost) every state the simulator
     advanced from, the command that answered it. Returns (state stamps, stamps whose command is
-    missing). Open issue: on this loaded machine the recorder missed a command now and then (1 of
-    3,600 in one run, a block of 370 after a controller restart in another: likely what a SIGKILLed
-    writer had sent while the recorder was behind, gone with it), with both ends reliable and
-    transient-local and the writer keeping 1,000 (now 10,000); the tests allow 0.1 % and print it."""
+    missing). On this loaded machine the recorder missed a command now and then (1 of 3,600 in one
+    run, with the writer keeping 1,000, now 10,000); the tests allow 0.1 % and print it. Blocks
+    after a controller restart (370, 598) were the restarted controller's commands, which the
+    recorder had not discovered yet when the run was stopped: the kill test now stops only once
+    the recorder has them (kill_and_restart_the_controller)."""
     stamps = sorted(
         {nanoseconds_from_time(m.header.stamp) for m in decoded(bag, "/joint_states", JointState)}
     )
@@ -742,9 +743,17 @@ def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> d
             repeated = probe.repeated_clock
             assert spin_until(executor, lambda: probe.repeated_clock >= repeated + 3, timeout_s=30.0)
         restarted_ns = time.time_ns()
+        restart_sim_ns = probe.sim_time_ns
         commands_before = probe.commands
         launch("fjrc_controller", tmp_path / "fjrc_controller_restarted.log")
         assert spin_until(executor, lambda: probe.commands > commands_before + 500, timeout_s=120.0)
+        # The recorder discovers the restarted controller's writers in its own time: seen to take
+        # seconds under load, and a run stopped before that has none of its commands (598 missing
+        # once). Stop only once the recorder's flushed bag holds one: the writers' transient-local
+        # history (10,000 deep) then brings the recorder all the others.
+        assert spin_until(
+            executor, ThrottledCheck(lambda: bag_has_command_after(plan.bag_dir, restart_sim_ns), 1.0), timeout_s=60.0
+        )
     finally:
         for name in ("fjrc_controller", "fjrc_trajectory", "fjrc_sim", "fjrc_recorder"):
             if name in processes and processes[name].poll() is None:
@@ -765,6 +774,30 @@ def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> d
             load_parameter_files([config_dir() / "robot.yaml"], "x")["robot.drives.torque_limit_nm"]
         ),
     }
+
+
+class ThrottledCheck:
+    """A spin_until condition that evaluates an expensive check at most every ``period_s`` (wall)."""
+
+    def __init__(self, check, period_s: float) -> None:
+        self._check, self._period_s, self._next_s = check, period_s, 0.0
+
+    def __call__(self) -> bool:
+        if time.monotonic() < self._next_s:
+            return False
+        self._next_s = time.monotonic() + self._period_s
+        return self._check()
+
+
+def bag_has_command_after(bag_dir: Path, stamp_ns: int) -> bool:
+    """Whether the part of the bag written so far holds a command answering a state after ``stamp_ns``."""
+    try:
+        bag = read_bag(bag_dir)
+    except (BagError, OSError):
+        return False
+    return any(
+        (answered_stamp_ns(m) or -1) > stamp_ns for m in decoded(bag, "/effort_controller/commands", Float64MultiArray)
+    )
 
 
 def applied_torques(bag) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
