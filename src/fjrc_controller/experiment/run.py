@@ -164,6 +164,22 @@ class _LoggedProcess:
         return self.process.wait()
 
 
+# Discovery between processes took seconds now and then under load: a recorder that had not yet
+# found the simulator's topics when a short run ended recorded none of its states. The lockstep
+# loop does not advance before the controller answers, so the controller (and trajectory) start
+# only once the recorder records the states (or after this long, with a warning).
+STATE_TOPICS = ("/joint_states", "/motor_states")
+RECORDER_DISCOVERY_WAIT_S = 30.0
+
+
+def _wait_until_recorded(recorder: _LoggedProcess, topics: Sequence[str], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    for topic in topics:
+        if not recorder.wait_for_line(f"recording {topic} ", max(0.0, deadline - time.monotonic())):
+            print(f"fjrc-run: the recorder has not found {topic} after {timeout_s:.0f} s; starting anyway", file=sys.stderr)
+            return
+
+
 def run_processes(plan: RunPlan, wall_timeout_s: float) -> dict[str, int]:
     """The four nodes as separate processes; returns each node's exit code."""
     env = dict(os.environ)  # with the run's domain (main)
@@ -176,6 +192,8 @@ def run_processes(plan: RunPlan, wall_timeout_s: float) -> dict[str, int]:
             processes[spec.name] = _LoggedProcess(spec, plan.ros_args(spec), logs / f"{spec.name}.log", env)
             if spec.name == "fjrc_recorder" and not processes[spec.name].wait_for_line("recording to", 60.0):
                 raise RuntimeError(f"the recorder did not start: see {logs / 'fjrc_recorder.log'}")
+            if spec.name == "fjrc_sim":
+                _wait_until_recorded(processes["fjrc_recorder"], STATE_TOPICS, RECORDER_DISCOVERY_WAIT_S)
         simulator = processes["fjrc_sim"].process
         try:
             codes["fjrc_sim"] = simulator.wait(timeout=wall_timeout_s)

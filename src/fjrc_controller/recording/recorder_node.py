@@ -83,6 +83,7 @@ class RecorderNode(Node):
             self._subscribed[name] = self.create_subscription(
                 message_class(types[0]), name, self._writer_for(name), qos, raw=True
             )
+            self.get_logger().info(f"recording {name} ({types[0]})")
 
     def _writer_for(self, topic: str) -> Callable[[bytes], None]:
         write = self.bag.write
