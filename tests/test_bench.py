@@ -114,6 +114,7 @@ def test_the_benchmark_runs_its_cores_in_a_tiny_configuration_and_writes_every_k
     assert results["lockstep_rtf"] is None  # not measured with --skip-ros
     # the numpy baseline computes the same M, C, G as Pinocchio
     assert results["baseline_numpy_dynamics_max_relative_deviation"] < 1e-10
+    assert results["python_work_tick_us_hot"] > 0 and results["python_slowdown_after_sleep_idle_poll"] > 0
 
 
 @pytest.mark.slow
@@ -128,6 +129,11 @@ def test_the_benchmark_runs_the_loops_in_a_tiny_configuration(tmp_path):
     assert results["lockstep_rtf"]["in_process"] > 0 and results["lockstep_rtf"]["processes"] > 0
     # the simulator's realtime counters came back through the bag (values depend on the load)
     assert results["realtime_tick_rate_hz"] is not None and results["deadline_miss_ratio"] is not None
+    # and the same under fjrc-run --idle-poll
+    assert results["lockstep_rtf_idle_poll"]["processes"] > 0
+    assert results["realtime_idle_poll"]["tick_rate_hz"] is not None
+    status = json.loads((tmp_path / "work" / "realtime_idle_poll" / "run_status.json").read_text())
+    assert status["idle_poll"] is True
 
 
 @pytest.mark.ros

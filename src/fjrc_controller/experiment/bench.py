@@ -93,6 +93,11 @@ TARGETS = {
     "realtime_rate_hz": (">=", 990.0),
     "deadline_miss_ratio": ("<=", 0.01),
     "latency_us_p99": ("<=", 1000.0),
+    "lockstep_rtf_idle_poll.in_process": (">=", 2.0),
+    "lockstep_rtf_idle_poll.processes": (">=", 1.5),
+    "realtime_idle_poll.rate_hz": (">=", 990.0),
+    "realtime_idle_poll.deadline_miss_ratio": ("<=", 0.01),
+    "realtime_idle_poll.latency_us_p99": ("<=", 1000.0),
     'lmi_solve_s."64"': ("<=", 2.0),
     'lmi_solve_s."256"': ("<=", 10.0),
 }
@@ -492,10 +497,12 @@ def bench_bag(sizes: Sizes, work: Path) -> dict[str, Any]:
 
 
 # -- ROS benchmarks (fjrc-run as a subprocess) -------------------------------------------------
-def run_args(scenario: str, law: str, out: Path, duration_s: float, in_process: bool) -> list[str]:
+def run_args(
+    scenario: str, law: str, out: Path, duration_s: float, in_process: bool, idle_poll: bool = False
+) -> list[str]:
     """``fjrc-run`` arguments of one measured run: no report, ``duration_s`` of sim time."""
     args = ["--scenario", scenario, "--law", law, "--out", str(out), "--no-report", "--duration", str(duration_s)]
-    return args + (["--in-process"] if in_process else [])
+    return args + (["--in-process"] if in_process else []) + (["--idle-poll"] if idle_poll else [])
 
 
 def fjrc_run(args: list[str], log: Path, timeout_s: float) -> int:
@@ -550,15 +557,18 @@ def last_counters(bag_dir: Path, node: str) -> dict[str, float]:
     return last
 
 
-def bench_lockstep(sizes: Sizes, law: str, work: Path) -> dict[str, Any]:
-    result: dict[str, Any] = {"lockstep_rtf": {}, "lockstep_runs": {}}
+def bench_lockstep(sizes: Sizes, law: str, work: Path, idle_poll: bool = False) -> dict[str, Any]:
+    """``lockstep_rtf`` (or with ``idle_poll``, ``lockstep_rtf_idle_poll``: ``fjrc-run --idle-poll``)."""
+    suffix = "_idle_poll" if idle_poll else ""
+    result: dict[str, Any] = {f"lockstep_rtf{suffix}": {}, f"lockstep_runs{suffix}": {}}
     for where in ("in_process", "processes"):
         rtfs, runs = [], []
         for repeat in range(sizes.lockstep_repeats):
-            out = work / f"lockstep_{where}_{repeat}"
+            name = f"lockstep{suffix}_{where}_{repeat}"
+            out = work / name
             code = fjrc_run(
-                run_args(SCENARIO, law, out, sizes.lockstep_duration_s, in_process=where == "in_process"),
-                work / "logs" / f"lockstep_{where}_{repeat}.log",
+                run_args(SCENARIO, law, out, sizes.lockstep_duration_s, where == "in_process", idle_poll),
+                work / "logs" / f"{name}.log",
                 timeout_s=300.0,
             )
             status = (
@@ -576,14 +586,17 @@ def bench_lockstep(sizes: Sizes, law: str, work: Path) -> dict[str, Any]:
                     "rtf": rtf,
                 }
             )
-        result["lockstep_rtf"][where] = statistics.median(rtfs)
-        result["lockstep_runs"][where] = runs
+        result[f"lockstep_rtf{suffix}"][where] = statistics.median(rtfs)
+        result[f"lockstep_runs{suffix}"][where] = runs
     return result
 
 
-def bench_realtime(sizes: Sizes, law: str, work: Path, in_process: bool = False) -> dict[str, Any]:
-    """The realtime figures of the issue (processes), or with ``in_process`` the same run with
-    the nodes composed in one process (``realtime_in_process``)."""
+def bench_realtime(
+    sizes: Sizes, law: str, work: Path, in_process: bool = False, idle_poll: bool = False
+) -> dict[str, Any]:
+    """The realtime figures of the issue (processes); with ``in_process`` the same run with the
+    nodes composed in one process (``realtime_in_process``), with ``idle_poll`` the run across
+    processes under ``fjrc-run --idle-poll`` (``realtime_idle_poll``)."""
     scenario = config_dir() / "scenarios" / f"{SCENARIO}.yaml"
     document = yaml.safe_load(scenario.read_text()) or {}
     document.setdefault("fjrc_sim", {}).setdefault("ros__parameters", {})["mode"] = "realtime"
@@ -592,24 +605,27 @@ def bench_realtime(sizes: Sizes, law: str, work: Path, in_process: bool = False)
     controller.setdefault("thread_priority", 50)
     realtime_scenario = work / f"{SCENARIO}_realtime.yaml"
     realtime_scenario.write_text(yaml.safe_dump(document))
-    name = "realtime_in_process" if in_process else "realtime"
+    name = "realtime_in_process" if in_process else "realtime_idle_poll" if idle_poll else "realtime"
     out = work / name
     # sim time runs from the simulator's start: allow for the other nodes' start-up
     startup_allowance_s = 8.0
     code = fjrc_run(
-        run_args(str(realtime_scenario), law, out, sizes.realtime_duration_s + startup_allowance_s, in_process),
+        run_args(
+            str(realtime_scenario), law, out, sizes.realtime_duration_s + startup_allowance_s, in_process, idle_poll
+        ),
         work / "logs" / f"{name}.log",
         timeout_s=120.0 + sizes.realtime_duration_s,
     )
     counters = last_counters(out / "bag", "fjrc_sim") if (out / "bag").exists() else {}
     window = counters.get("realtime_window_s", 0.0)
-    if in_process:
+    if in_process or idle_poll:
         return {
             name: {
                 "rate_hz": counters.get("control_rate_hz", math.nan),
                 "deadline_miss_ratio": counters.get("deadline_miss_ratio", math.nan),
                 "latency_us_p50": counters.get("command_latency_us_p50", math.nan),
                 "latency_us_p99": counters.get("command_latency_us_p99", math.nan),
+                "latency_us_max": counters.get("command_latency_us_max", math.nan),
                 "tick_rate_hz": counters.get("tick_rate_hz", math.nan),
                 "window_s": window,
                 "exit_code": code,
@@ -638,10 +654,29 @@ def python_work(iterations: int) -> float:
     return time.perf_counter() - started
 
 
+def work_after_sleeps(count: int, sleep_s: float, iterations: int) -> float:
+    """Median seconds of ``python_work(iterations)``, each call after a ``sleep_s`` sleep (none if 0)."""
+    durations = []
+    for _ in range(count):
+        if sleep_s:
+            time.sleep(sleep_s)
+        durations.append(python_work(iterations))
+    return statistics.median(durations)
+
+
 def bench_machine(sizes: Sizes) -> dict[str, Any]:
-    """How much one Python thread slows down while another process keeps the other CPU busy
-    (1.1x-2.0x on this 2-vCPU machine): what processes that compute at the same time (the nodes
-    of a run across processes) cost each other."""
+    """Two things of this 2-vCPU machine that the loops across processes pay for:
+
+    - ``python_slowdown_with_other_cpu_busy``: a Python workload while another process spins on
+      the other CPU, over the same alone (1.1x-2.0x here within an hour): nodes in separate
+      processes that compute at the same time slow each other down;
+    - ``python_slowdown_after_sleep``: a tick-sized workload (~0.2 ms) right after a 0.7 ms sleep,
+      as a node's work comes in a 1 kHz loop, over the same back to back; and
+      ``python_slowdown_after_sleep_idle_poll`` the same with ``fjrc-run --idle-poll``'s pollers
+      running (:mod:`fjrc_controller.experiment.idle_poll`).
+    """
+    from fjrc_controller.experiment.idle_poll import IdlePollers
+
     iterations = 20_000  # about 40 ms here
     alone = statistics.median(python_work(iterations) for _ in range(sizes.repeats))
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
@@ -651,7 +686,18 @@ def bench_machine(sizes: Sizes) -> dict[str, Any]:
     finally:
         busy.kill()
         busy.wait()
-    return {"python_slowdown_with_other_cpu_busy": shared / alone}
+    tick_iterations, sleep_s = 100, 0.7e-3
+    hot = work_after_sleeps(sizes.sim_steps, 0.0, tick_iterations)
+    after_sleep = work_after_sleeps(sizes.sim_steps, sleep_s, tick_iterations)
+    with IdlePollers():
+        time.sleep(0.1)
+        after_sleep_polled = work_after_sleeps(sizes.sim_steps, sleep_s, tick_iterations)
+    return {
+        "python_slowdown_with_other_cpu_busy": shared / alone,
+        "python_work_tick_us_hot": hot * 1e6,
+        "python_slowdown_after_sleep": after_sleep / hot,
+        "python_slowdown_after_sleep_idle_poll": after_sleep_polled / hot,
+    }
 
 
 # -- report --------------------------------------------------------------------------------
@@ -673,7 +719,7 @@ def format_value(value: Any) -> str:
 def table(results: dict[str, Any]) -> str:
     lines = []
     for key, value in results.items():
-        if key in ("meta", "lockstep_runs", "realtime_run", "targets"):
+        if key in ("meta", "lockstep_runs", "lockstep_runs_idle_poll", "realtime_run", "targets"):
             continue
         lines.append(f"{key:48s} {format_value(value)}")
     lines.append("")
@@ -740,6 +786,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 ("lockstep runs", lambda: bench_lockstep(sizes, law, work)),
                 ("realtime run", lambda: bench_realtime(sizes, law, work)),
                 ("realtime run in one process", lambda: bench_realtime(sizes, law, work, in_process=True)),
+                ("lockstep runs, idle polling", lambda: bench_lockstep(sizes, law, work, idle_poll=True)),
+                ("realtime run, idle polling", lambda: bench_realtime(sizes, law, work, idle_poll=True)),
             ]
         for name, part in parts:
             part_start = time.monotonic()

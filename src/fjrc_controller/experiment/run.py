@@ -11,6 +11,7 @@ node failed or the run diverged.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import yaml
 
+from fjrc_controller.experiment.idle_poll import IdlePollers
 from fjrc_controller.experiment.scenario import Scenario, available_scenarios
 from fjrc_sim.config import ParameterError, config_dir
 
@@ -267,6 +269,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--in-process", action="store_true", help="all nodes in this process, one executor")
     parser.add_argument("--timeout", type=float, default=900.0, help="wall-time limit in s (default 900)")
     parser.add_argument("--no-report", action="store_true", help="skip metrics and figures")
+    parser.add_argument(
+        "--idle-poll",
+        action="store_true",
+        help="keep every CPU busy at idle priority while the run lasts, so that none halts between "
+        "periods (for realtime runs on a VM: see fjrc_controller/experiment/idle_poll.py)",
+    )
     args = parser.parse_args(argv)
     try:
         scenario = Scenario.load(args.scenario)
@@ -288,7 +296,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     print(
         f"fjrc-run: {plan.scenario.name} with {plan.law}, {plan.duration_s:.2f} s of sim time -> {plan.out_dir} "
-        f"(ROS_DOMAIN_ID {domain})"
+        f"(ROS_DOMAIN_ID {domain}{', idle polling' if args.idle_poll else ''})"
     )
     started = time.monotonic()
     if not args.in_process:
@@ -296,14 +304,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         # (in-process, rclpy's own handlers shut the context down on both)
         signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     try:
-        codes = run_in_process(plan) if args.in_process else run_processes(plan, args.timeout)
+        with IdlePollers() if args.idle_poll else contextlib.nullcontext():
+            codes = run_in_process(plan) if args.in_process else run_processes(plan, args.timeout)
     except KeyboardInterrupt:
         print(f"fjrc-run: interrupted; nodes stopped, bag finished in {plan.bag_dir}", file=sys.stderr)
         return 130
     wall_s = time.monotonic() - started
     failed = {name: code for name, code in codes.items() if code != 0}
     print(f"fjrc-run: nodes finished after {wall_s:.1f} s of wall time: {codes}")
-    status = {"exit_codes": codes, "wall_time_s": wall_s, "diverged": codes.get("fjrc_sim", 0) != 0}
+    status = {
+        "exit_codes": codes,
+        "wall_time_s": wall_s,
+        "diverged": codes.get("fjrc_sim", 0) != 0,
+        "idle_poll": args.idle_poll,
+    }
     (plan.out_dir / "run_status.json").write_text(json.dumps(status, indent=2))
     if not args.no_report:
         from fjrc_controller.experiment.metrics import write_run_results
