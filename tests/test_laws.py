@@ -15,6 +15,7 @@ from fjrc_controller.laws import (
     CtHinfLaw,
     CtRigidLaw,
     PdGravityLaw,
+    NominalDynamics,
     SingularPerturbationLaw,
     law_from_parameters,
     make_law,
@@ -151,6 +152,18 @@ def test_pd_gravity_holds_the_arm_with_springs_wound_by_gravity(nominal_robot, g
     np.testing.assert_allclose(tau, gravity, atol=1e-9)  # J theta'' + D theta' + h = tau with h = G: at rest
     tau_pulled, _ = law.update(0.0, Q0, zero, theta - 1e-3, zero, ref, DT)
     np.testing.assert_allclose(tau_pulled - gravity, gains.pd_gravity.stiffness_nm_per_rad * 1e-3, rtol=1e-9)
+
+
+def test_nominal_inertia_is_crba_plus_reflected_inertia_and_exactly_symmetric(nominal_robot):
+    """NominalDynamics.inertia relies on Pinocchio's Python crba filling both triangles."""
+    dynamics = NominalDynamics(nominal_robot)
+    rng = np.random.default_rng(5)
+    for q in rng.uniform(nominal_robot.lower_limit_rad, nominal_robot.upper_limit_rad, (200, 6)):
+        m = pin.crba(nominal_robot.model, nominal_robot.model.createData(), q)
+        np.testing.assert_array_equal(m, m.T)
+        n_hat = dynamics.inertia(q)
+        np.testing.assert_array_equal(n_hat, m + np.diag(nominal_robot.reflected_inertia_kg_m2))
+        np.testing.assert_array_equal(np.diag(n_hat), np.diag(m) + nominal_robot.reflected_inertia_kg_m2)
 
 
 def test_integral_is_clamped_unwinds_at_once_and_resets():

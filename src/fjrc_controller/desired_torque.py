@@ -243,8 +243,10 @@ class DesiredTorqueTable:
         ]  # time -> u derivatives
         ends = np.concatenate((nodes[:-1] * scale, nodes[1:] * scale), axis=1)  # (intervals, 6, joints)
         self._coefficients = _HERMITE @ ends  # (intervals, 6 powers of u, joints)
-        self._starts = times[:-1]
-        self._widths = widths
+        # Python floats: numpy scalars make each of the ~30 scalar operations of at() slower
+        self._starts = times[:-1].tolist()
+        self._widths = widths.tolist()
+        self._last_interval = len(self._starts) - 1
         self._before = model.evaluate(reference.sample(-1.0))
         self._after = model.evaluate(reference.sample(self.duration_s + 1.0))
 
@@ -254,7 +256,7 @@ class DesiredTorqueTable:
             return self._before
         if t >= self.duration_s:
             return self._after
-        k = min(int(t / self.step_s), self._starts.size - 1)
+        k = min(int(t / self.step_s), self._last_interval)
         w = self._widths[k]
         u = (t - self._starts[k]) / w
         u2, u3 = u * u, u * u * u

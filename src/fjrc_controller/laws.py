@@ -42,6 +42,7 @@ from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dgesv
 
 from fjrc_controller.desired_torque import DesiredTorque, DesiredTorqueModel
 from fjrc_controller.gains import (
@@ -79,17 +80,23 @@ class ControlLaw(Protocol):
 
 
 class ClampedIntegral:
-    """Int(e) by the rectangle rule, each component clamped to +-limit (rad s)."""
+    """Int(e) by the rectangle rule, each component clamped to +-limit (rad s).
+
+    ``update`` and ``reset`` replace ``value`` by a new array, never write into it: what
+    ``update`` returned stays as it was (the internals keep it without a copy).
+    """
 
     def __init__(self, limit_rad_s: np.ndarray) -> None:
         self.limit_rad_s = np.asarray(limit_rad_s, dtype=float)
+        self._low = -self.limit_rad_s
         self.value = np.zeros_like(self.limit_rad_s)
 
     def reset(self) -> None:
         self.value = np.zeros_like(self.limit_rad_s)
 
     def update(self, e: np.ndarray, dt: float) -> np.ndarray:
-        self.value = np.clip(self.value + e * dt, -self.limit_rad_s, self.limit_rad_s)
+        # np.clip's Python wrapper costs more than the two ufuncs it comes down to (same values)
+        self.value = np.minimum(np.maximum(self.value + e * dt, self._low), self.limit_rad_s)
         return self.value
 
 
@@ -102,13 +109,15 @@ class NominalDynamics:
         self.J = nominal.reflected_inertia_kg_m2
         self.D = nominal.motor_damping_nm_s_per_rad
         self.K = nominal.stiffness_nm_per_rad
-        self._upper = np.triu_indices(self.model.nv, 1)
+        self._reflected_inertia = np.diag(self.J)
 
     def inertia(self, q: np.ndarray) -> np.ndarray:
         """N^(q) = M^(q) + diag(J^), (6, 6) symmetric, kg m^2."""
+        # Pinocchio's Python crba returns M with both triangles filled (its binding copies the
+        # upper one down; tests/test_laws.py checks it). Adding the whole diag(J^) adds 0.0 off
+        # the diagonal: the same numbers as adding J^ to the diagonal, in one call.
         m = pin.crba(self.model, self.data, q)
-        m.T[self._upper] = m[self._upper]  # crba fills the upper triangle only
-        m.flat[:: self.model.nv + 1] += self.J
+        m += self._reflected_inertia
         return m
 
     def coriolis(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -135,7 +144,7 @@ class LinkError:
         return {
             "e": e,
             "e_dot": e_dot,
-            "int_e": int_e.copy(),
+            "int_e": int_e,  # a new array each tick (ClampedIntegral)
             "a_r": ref.qdd + self.l1 * e_dot + self.l2 * e,
             "v_r": v_r,
             "s": v - v_r,
@@ -175,7 +184,7 @@ class CtHinfLaw:
             if r_matrix.shape != (n, n) or np.linalg.matrix_rank(r_matrix) < n:
                 raise ValueError(f"R must be an invertible {n}x{n} matrix (R^T R > 0)")
             self._p = 0.5 * (p_matrix + p_matrix.T)
-            self._rtr_inv = np.linalg.inv(r_matrix.T @ r_matrix)
+            self._negative_rtr_inv = -np.linalg.inv(r_matrix.T @ r_matrix)
         self._dynamics = NominalDynamics(nominal)
         self._desired = DesiredTorqueModel(nominal)
         self._link = LinkError(gains.link, integral_limit_rad_s)
@@ -201,25 +210,36 @@ class CtHinfLaw:
     ) -> tuple[np.ndarray, Internals]:
         dyn = self._dynamics
         signals = self._link.update(q, v, ref, dt)
+        v_r, s = signals["v_r"], signals["s"]
         if desired is None:
             desired = self._desired.evaluate(ref)
-        e_r = desired.h - dyn.K * (theta - q)
-        e_r_dot = desired.h_dot - dyn.K * (theta_dot - v)
+        h, h_dot = desired.h, desired.h_dot
+        stiffness = dyn.K
+        e_r = h - stiffness * (theta - q)
+        e_r_dot = h_dot - stiffness * (theta_dot - v)
         n_hat = dyn.inertia(q)
         tau_ct = (
             n_hat @ signals["a_r"]
-            + dyn.coriolis(q, v) @ signals["v_r"]
-            + dyn.D * signals["v_r"]
+            + dyn.coriolis(q, v) @ v_r
+            + dyn.D * v_r
             + dyn.gravity(q)
             + self._j_over_k * (desired.h_ddot + self._kd * e_r_dot)
-            + self._d_over_k * (desired.h_dot + self._kp * e_r)
+            + self._d_over_k * (h_dot + self._kp * e_r)
         )
         if self._bandwidth is not None:
-            tau_ro = -self._bandwidth * (n_hat @ signals["s"])
+            tau_ro = -self._bandwidth * (n_hat @ s)
         else:
-            # B^T P s with B = N^^-1 and N^ symmetric: N^^-T P s = solve(N^, P s)
-            tau_ro = -self._rtr_inv @ np.linalg.solve(n_hat, self._p @ signals["s"])
-        signals.update(e_r=e_r, e_r_dot=e_r_dot, h_d=desired.h, tau_ct=tau_ct, tau_ro=tau_ro)
+            # B^T P s with B = N^^-1 and N^ symmetric: N^^-T P s = solve(N^, P s), by LAPACK's
+            # dgesv as np.linalg.solve does, without its ~4 us of Python around the call
+            _, _, n_inv_p_s, info = dgesv(n_hat, self._p @ s)
+            if info:
+                raise np.linalg.LinAlgError(f"N^(q) is singular (dgesv info {info})")
+            tau_ro = self._negative_rtr_inv @ n_inv_p_s
+        signals["e_r"] = e_r
+        signals["e_r_dot"] = e_r_dot
+        signals["h_d"] = h
+        signals["tau_ct"] = tau_ct
+        signals["tau_ro"] = tau_ro
         return tau_ct + tau_ro, signals
 
 
@@ -243,12 +263,8 @@ class CtRigidLaw:
     ) -> tuple[np.ndarray, Internals]:
         dyn = self._dynamics
         signals = self._link.update(q, v, ref, dt)
-        tau_ct = (
-            dyn.inertia(q) @ signals["a_r"]
-            + dyn.coriolis(q, v) @ signals["v_r"]
-            + dyn.D * signals["v_r"]
-            + dyn.gravity(q)
-        )
+        v_r = signals["v_r"]
+        tau_ct = dyn.inertia(q) @ signals["a_r"] + dyn.coriolis(q, v) @ v_r + dyn.D * v_r + dyn.gravity(q)
         tau_ro = -self._ks * signals["s"]
         signals.update(tau_ct=tau_ct, tau_ro=tau_ro)
         return tau_ct + tau_ro, signals

@@ -104,6 +104,7 @@ class ControllerNode(Node):
         self._commands = CommandEncoder(len(self._names))
         self._internals = InternalsEncoder()
         self._ready_sent = False
+        self._ros_clock = self.get_clock()  # sim time once /clock runs; read every tick
 
         self._command_pub = self.create_publisher(Float64MultiArray, "/effort_controller/commands", OUTPUT_QOS)
         self._internals_pub = self.create_publisher(Float64MultiArray, "/effort_controller/internals", OUTPUT_QOS)
@@ -174,16 +175,17 @@ class ControllerNode(Node):
             self.commands_sent += 1
             return
         self._last_tick_stamp_ns = link.stamp_ns
-        now_s = self.get_clock().now().nanoseconds * 1e-9
+        stamp_s = link.stamp_s
+        now_s = self._ros_clock.now().nanoseconds * 1e-9
         result = self.supervisor.update(
-            link.stamp_s, link.position, link.velocity, motor.position, motor.velocity, max(now_s, link.stamp_s)
+            stamp_s, link.position, link.velocity, motor.position, motor.velocity, max(now_s, stamp_s)
         )
         if result.event:
             self.get_logger().warning(result.event)
         if result.mode is not Mode.TRACKING:
             if self._log.due(result.mode.value, 2.0):
                 self.get_logger().warning(f"{result.mode.value}: holding with gravity compensation")
-        if not np.all(np.isfinite(result.tau)):
+        if not np.isfinite(result.tau).all():
             # never turn bad numbers into motion: hold instead, and say so
             self.rejected["rejected_non_finite_command"] += 1
             self.get_logger().error("law produced a non-finite torque; sending the hold command")
@@ -192,7 +194,7 @@ class ControllerNode(Node):
         self._command_pub.publish(self._last_command)
         self.commands_sent += 1
         if self._publish_internals and result.internals:
-            self._internals_pub.publish(self._internals.encode(link.stamp_s, result.internals))
+            self._internals_pub.publish(self._internals.encode(stamp_s, result.internals))
         if not self._ready_sent:
             self._ready_pub.publish(Bool(data=True))
             self._ready_sent = True

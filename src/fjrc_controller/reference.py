@@ -101,15 +101,19 @@ class SplineReference:
         """The spline and its derivatives at ``t`` in [0, duration] (one instant, or (N,) of them:
         then each field is (N, n))."""
         if np.ndim(t) == 0:
-            piece = max(0, bisect.bisect_right(self._piece_start_list, t) - 1)
-            dt = t - self._piece_start_list[piece]
-            powers = np.array([1.0, dt, dt * dt, dt**3, dt**4, dt**5, 0.0])
-            rows = (self._factorial_ratio * powers[self._power_index]) @ self._taylor[piece]
-            return ReferenceSample(*rows)
+            return self._sample_at(t)
         return ReferenceSample(
             np.asarray(self._spline(t)),
             *(np.asarray(d(t)) for d in self._derivatives),
         )
+
+    def _sample_at(self, t: float) -> ReferenceSample:
+        """``sample_inside`` at one instant (the controller's path, every tick)."""
+        piece = max(0, bisect.bisect_right(self._piece_start_list, t) - 1)
+        dt = t - self._piece_start_list[piece]
+        powers = np.array([1.0, dt, dt * dt, dt**3, dt**4, dt**5, 0.0])
+        rows = (self._factorial_ratio * powers[self._power_index]) @ self._taylor[piece]
+        return ReferenceSample(*rows)
 
     def sample(self, t: float) -> ReferenceSample:
         """Reference at time ``t`` since its start; before 0 and after the end it holds still.
@@ -117,9 +121,12 @@ class SplineReference:
         Holding is exact only for a reference that starts and ends at rest, which is what
         the trajectory node produces.
         """
-        zero = np.zeros(self.n_joints)
         if t <= 0.0:
-            return ReferenceSample(self.positions_rad[0].copy(), zero, zero.copy(), zero.copy(), zero.copy())
+            return self._held(self.positions_rad[0])
         if t >= self.duration_s:
-            return ReferenceSample(self.positions_rad[-1].copy(), zero, zero.copy(), zero.copy(), zero.copy())
-        return self.sample_inside(t)
+            return self._held(self.positions_rad[-1])
+        return self._sample_at(t)
+
+    def _held(self, position: np.ndarray) -> ReferenceSample:
+        zero = np.zeros(self.n_joints)
+        return ReferenceSample(position.copy(), zero, zero.copy(), zero.copy(), zero.copy())

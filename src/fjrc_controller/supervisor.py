@@ -122,6 +122,9 @@ class Supervisor:
         self._tracking_lost = False  # latched by the tracking-error stop until a new reference
         self.mode = Mode.HOLD_NO_REFERENCE
         self.restarts = 0
+        # read every tick: looked up once
+        self._period_s = config.control_period_s
+        self._stale_after_s = config.stale_after_periods * config.control_period_s
 
     @property
     def has_reference(self) -> bool:
@@ -151,7 +154,7 @@ class Supervisor:
         return t - self._reference_start_s
 
     def stale(self, state_stamp_s: float, now_s: float) -> bool:
-        return now_s - state_stamp_s > self.config.stale_after_periods * self.config.control_period_s
+        return now_s - state_stamp_s > self._stale_after_s
 
     def update(
         self, t: float, q: np.ndarray, v: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray, now_s: float
@@ -203,12 +206,11 @@ class Supervisor:
                 return self._hold(Mode.HOLD_TRACKING_LOST, q, theta, theta_dot, event)
         self.mode = Mode.TRACKING
         self._hold_q = None
-        dt = self.config.control_period_s
         if self._desired_table is None:
-            tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, dt)
+            tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, self._period_s)
         else:
             desired = self._desired_table.at(t_ref)
-            tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, dt, desired=desired)
+            tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, self._period_s, desired=desired)
         return TickResult(tau, Mode.TRACKING, internals, event)
 
     def hold_after_fault(self, q: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray) -> TickResult:

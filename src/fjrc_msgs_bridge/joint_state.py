@@ -75,6 +75,11 @@ class JointStateDecoder:
         if bounds is not None:
             self._low = np.array([bounds.position_low_rad, -bounds.speed_rad_per_s, -bounds.effort_nm])
             self._high = np.array([bounds.position_high_rad, bounds.speed_rad_per_s, bounds.effort_nm])
+        # finite bounds fail every NaN and inf by themselves (comparisons with NaN are False): the
+        # fast path then checks in one pass what the finite check and the bounds check do in two
+        self._bounds_reject_non_finite = (
+            self._low is not None and bool(np.isfinite(self._low).all() and np.isfinite(self._high).all())
+        )
         # the serialized layout of the last accepted message and its joint order
         self._layout: JointStateLayout | None = None
         self._layout_order: np.ndarray | None = None
@@ -86,9 +91,13 @@ class JointStateDecoder:
         if fast is not None:
             stamp_ns, values = fast
             values = values[:, self._layout_order]
-            if np.isfinite(values).all() and (
-                self._low is None or ((values >= self._low) & (values <= self._high)).all()
-            ):
+            if self._bounds_reject_non_finite:
+                good = ((values >= self._low) & (values <= self._high)).all()
+            else:
+                good = np.isfinite(values).all() and (
+                    self._low is None or ((values >= self._low) & (values <= self._high)).all()
+                )
+            if good:
                 return JointSample(stamp_ns=stamp_ns, position=values[0], velocity=values[1], effort=values[2])
         msg = deserialized(data, JointState)
         sample = self.decode(msg)
