@@ -194,6 +194,7 @@ class SimulatorNode(Node):
         self._diagnostics_period_ns = round(self.config.diagnostics_period_s * 1e9)
         self._next_diagnostics_ns = self._diagnostics_period_ns
         self._next_clock_ns = 0
+        self._clock_period_ns = self.config.clock_period_ns  # a property that rounds: read once
 
         qos = QoSProfile(depth=10)  # reliable: a lost state would stall the lockstep loop
         # Reliable only covers what the writer still holds: a subscriber that falls behind by more
@@ -304,7 +305,7 @@ class SimulatorNode(Node):
         # the first state of each clock period, and every re-published one: a stalled loop says
         # its time again with its state
         if stamp >= self._next_clock_ns or republished:
-            self._next_clock_ns = stamp + self.config.clock_period_ns
+            self._next_clock_ns = stamp + self._clock_period_ns
             self._clock_pub.publish(self._clock_msg.fill(stamp))
         self._link_pub.publish(self._link_msg.fill(stamp, q, x[n : 2 * n], elastic))
         self._motor_pub.publish(self._motor_msg.fill(stamp, theta, x[3 * n :], self.sim.applied_torque))

@@ -214,8 +214,10 @@ class Simulator:
             raise ParameterError(f"'initial_q_rad' {q0.tolist()} is outside the joint limits {low} .. {high}")
         self.integrator = choose_substeps(self.robot, config)
         self.plant = FlexibleJointPlant.at_rest(self.robot, q0)
-        self._period_s = config.control_period_ns * 1e-9
+        self._period_ns = config.control_period_ns  # a property that rounds: read once
+        self._period_s = self._period_ns * 1e-9
         self._torque_limit = description.drives.torque_limit_nm.copy()
+        self._negative_torque_limit = -self._torque_limit
         self._hold_stiffness = (
             self.robot.reflected_inertia_kg_m2 * (2 * math.pi * config.hold.bandwidth_hz) ** 2
         )
@@ -253,7 +255,7 @@ class Simulator:
     # -- time -------------------------------------------------------------------------
     @property
     def time_ns(self) -> int:
-        return self.step_count * self.config.control_period_ns
+        return self.step_count * self._period_ns
 
     @property
     def time_s(self) -> float:
@@ -314,16 +316,17 @@ class Simulator:
     def _integrate(self, torque: np.ndarray) -> None:
         if self._diverged is not None:
             raise SimulationDiverged(f"the simulation diverged earlier ({self._diverged}); it cannot advance")
-        clipped = np.minimum(np.maximum(torque, -self._torque_limit), self._torque_limit)
+        clipped = np.minimum(np.maximum(torque, self._negative_torque_limit), self._torque_limit)
         saturated = clipped != torque
         if saturated.any():
             self.saturations += saturated
-        before = self.plant.state
+        # the state vector alone: a PlantState (four arrays and an object) only if it is needed
+        before = self.plant.state_vector.copy()
         self.plant.advance(clipped, self._period_s, self.integrator.substeps)
         reason = self._check_state()
         if reason is not None:
             self._diverged = f"t = {(self.step_count + 1) * self._period_s:.3f} s: {reason}"
-            self.plant.state = before
+            self.plant.state = PlantState.from_vector(before)
             raise SimulationDiverged(self._diverged)
         self.applied_torque = clipped
         self.step_count += 1
