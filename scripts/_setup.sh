@@ -13,6 +13,13 @@ if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
     .venv/bin/python -m pip install --quiet -e ".[test]"
     touch "$STAMP"
 fi
+# The compiled plant step (kernel/, module fjrc_kernel): rebuilt when anything under kernel/ is
+# newer than its stamp (about 1.5 min: the build environment, then one C++ file)
+KERNEL_STAMP=.venv/.fjrc-kernel-installed
+if [ ! -f "$KERNEL_STAMP" ] || [ -n "$(find kernel -newer "$KERNEL_STAMP" -print -quit)" ]; then
+    .venv/bin/python -m pip install --quiet ./kernel
+    touch "$KERNEL_STAMP"
+fi
 export PATH="$ROOT/.venv/bin:$PATH"
 # DDS stays on this machine. The domain is left to the Python side unless the user set one: the
 # tests and fjrc-run/fjrc-report/fjrc-bench each take one of their own (fjrc_msgs_bridge/node_params.py).

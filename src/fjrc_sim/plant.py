@@ -37,12 +37,26 @@ preallocated buffers, and the sub-step one more product and a copy: 10 numpy/Pin
 calls per sub-step (about 60 for the textbook form). A 1 ms period of the nominal plant (3 sub-steps)
 costs about 90 us, against about 145 us for the previous, 25-call form and about 350 us
 textbook; ABA is about half of it.
+
+Compiled (the default, ``integrator_implementation: compiled``)
+----------------------------------------------------------------
+The same RK4 on the same equations, the whole period in one call into C++
+(``fjrc_kernel``, built from ``kernel/`` at the repository root): Pinocchio's ABA, used
+header-only on a copy of this robot's model rebuilt from plain arrays (:func:`compiled_step`),
+and the stages written out as in :meth:`FlexibleJointPlant.derivative`. It agrees with the
+matrix form above to 4e-12 relative or better over a period (tests/test_kernel.py). Besides its
+own cost, each Python or numpy call left on the 1 kHz path costs several times more in a
+realtime run than in a hot loop (caches gone cold while the process waits for the next
+period), which a single call avoids. :func:`time_advance` measures both.
 """
 
 from __future__ import annotations
 
+import statistics
+import time
 from dataclasses import dataclass
 
+import fjrc_kernel
 import numpy as np
 import pinocchio as pin
 
@@ -51,6 +65,9 @@ from fjrc_sim.robot import FlexibleJointRobot
 # RK4 stage offsets and weights (Butcher tableau of the classic method).
 _STAGE_OFFSETS = (0.0, 0.5, 0.5, 1.0)
 _WEIGHTS = np.array([1.0, 2.0, 2.0, 1.0]) / 6.0
+# How FlexibleJointPlant.advance integrates: one call into fjrc_kernel, or the numpy form below
+# (the reference the compiled one is tested against)
+INTEGRATOR_IMPLEMENTATIONS = ("compiled", "numpy")
 
 
 @dataclass
@@ -82,10 +99,15 @@ class FlexibleJointPlant:
 
     The state ``[q, v, theta, theta_dot]`` (24,) lives at the head of one preallocated work
     vector (see :meth:`advance`); :attr:`state` returns a copy as a :class:`PlantState`.
+    ``implementation`` is one of :data:`INTEGRATOR_IMPLEMENTATIONS`.
     """
 
-    def __init__(self, robot: FlexibleJointRobot, state: PlantState) -> None:
+    def __init__(self, robot: FlexibleJointRobot, state: PlantState, implementation: str = "compiled") -> None:
+        if implementation not in INTEGRATOR_IMPLEMENTATIONS:
+            raise ValueError(f"implementation must be one of {INTEGRATOR_IMPLEMENTATIONS}, got {implementation!r}")
         self.robot = robot
+        self.implementation = implementation
+        self._kernel = compiled_step(robot) if implementation == "compiled" else None
         self._model = robot.model
         self._data = robot.model.createData()
         n = robot.model.nv
@@ -126,12 +148,12 @@ class FlexibleJointPlant:
         self.state = state
 
     @classmethod
-    def at_rest(cls, robot: FlexibleJointRobot, q: np.ndarray) -> FlexibleJointPlant:
+    def at_rest(cls, robot: FlexibleJointRobot, q: np.ndarray, implementation: str = "compiled") -> FlexibleJointPlant:
         """Arm still at ``q`` with the springs wound so that K (theta - q) = G(q)."""
         q = np.asarray(q, dtype=float)
         theta = q + robot.gravity(q) / robot.stiffness_nm_per_rad
         zeros = np.zeros_like(q)
-        return cls(robot, PlantState(q.copy(), zeros.copy(), theta, zeros.copy()))
+        return cls(robot, PlantState(q.copy(), zeros.copy(), theta, zeros.copy()), implementation)
 
     @property
     def state(self) -> PlantState:
@@ -176,10 +198,14 @@ class FlexibleJointPlant:
     def advance(self, tau: np.ndarray, duration_s: float, substeps: int) -> None:
         """As :meth:`step`, without building a :class:`PlantState` (the 1 kHz path).
 
-        Per sub-step: for each of the four stages one product gives its point z_i (q, v, h)
-        from the work vector, one ABA call its link acceleration a_i, stored into the work
-        vector; one last product gives the new state: 10 numpy/Pinocchio calls per sub-step.
+        Compiled: one call, which advances the state in place (``tau`` a float64 array of 6).
+        numpy: per sub-step, for each of the four stages one product gives its point z_i
+        (q, v, h) from the work vector, one ABA call its link acceleration a_i, stored into the
+        work vector; one last product gives the new state: 10 numpy/Pinocchio calls per sub-step.
         """
+        if self._kernel is not None:
+            self._kernel.advance(self._x, tau, duration_s, substeps)
+            return
         step_s = duration_s / substeps
         if step_s != self._step_s:
             self._stage_matrices(step_s)
@@ -232,3 +258,44 @@ class FlexibleJointPlant:
         motor = 0.5 * np.sum(self.robot.reflected_inertia_kg_m2 * s.theta_dot**2)
         spring = 0.5 * np.sum(self._k * (s.theta - s.q) ** 2)
         return float(kinetic + potential + motor + spring)
+
+
+def compiled_step(robot: FlexibleJointRobot) -> fjrc_kernel.FlexibleJointStep:
+    """The compiled period of ``robot``: its Pinocchio model handed over as plain arrays (per
+    joint its type, parent, placement, axis and body inertia; gravity) with K, D and 1 / J."""
+    model = robot.model
+    joints = range(1, model.njoints)
+    axes = []
+    for i in joints:
+        joint = model.joints[i].extract()
+        axes.append(joint.axis if joint.shortname() == "JointModelRevoluteUnaligned" else np.zeros(3))
+    inertias = [model.inertias[i] for i in joints]
+    return fjrc_kernel.FlexibleJointStep(
+        joint_types=[model.joints[i].shortname() for i in joints],
+        parents=[model.parents[i] for i in joints],
+        placements=np.array([model.jointPlacements[i].homogeneous for i in joints]),
+        axes=np.array(axes),
+        masses_kg=np.array([inertia.mass for inertia in inertias]),
+        levers_m=np.array([inertia.lever for inertia in inertias]),
+        rotational_inertias_kg_m2=np.array([inertia.inertia for inertia in inertias]),
+        gravity_m_s2=model.gravity.vector,
+        stiffness_nm_per_rad=robot.stiffness_nm_per_rad,
+        motor_damping_nm_s_per_rad=robot.motor_damping_nm_s_per_rad,
+        inverse_inertia_per_kg_m2=1.0 / robot.reflected_inertia_kg_m2,
+    )
+
+
+def time_advance(
+    plant: FlexibleJointPlant, tau: np.ndarray, substeps: int, periods: int, idle_s: float = 0.0, period_s: float = 1e-3
+) -> float:
+    """Median wall time in us of ``periods`` calls of ``plant.advance(tau, period_s, substeps)``,
+    with ``idle_s`` of ``time.sleep`` before each (0: a hot loop; 0.7e-3: what a 1 kHz realtime
+    loop leaves idle between periods, when caches go cold). Advances ``plant``'s state."""
+    samples = []
+    for _ in range(periods):
+        if idle_s:
+            time.sleep(idle_s)
+        start = time.perf_counter()
+        plant.advance(tau, period_s, substeps)
+        samples.append(time.perf_counter() - start)
+    return statistics.median(samples) * 1e6

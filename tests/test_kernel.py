@@ -1,0 +1,166 @@
+"""The compiled plant step (fjrc_kernel, ``integrator_implementation: compiled``) against the numpy
+form it replaces: the model it rebuilds, one period over random states for every scenario's plant,
+its argument checks, and that the plant really calls it."""
+
+from __future__ import annotations
+
+import fjrc_kernel
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from fjrc_sim import plant as plant_module
+from fjrc_sim.config import config_dir, load_parameter_files
+from fjrc_sim.plant import FlexibleJointPlant, PlantState, compiled_step
+from fjrc_sim.robot import FlexibleJointRobot
+from fjrc_sim.simulator import NODE_NAME, Simulator, build_plant_robot, read_configuration
+
+PERIOD_S = 1e-3
+SCENARIOS = sorted(path.stem for path in (config_dir() / "scenarios").glob("*.yaml"))
+
+
+def scenario_robot(name: str) -> FlexibleJointRobot:
+    files = [config_dir() / "robot.yaml", config_dir() / "simulator.yaml", config_dir() / "scenarios" / f"{name}.yaml"]
+    config, description = read_configuration(load_parameter_files(files, NODE_NAME))
+    return build_plant_robot(description, config.plant)
+
+
+@pytest.fixture(scope="module", params=SCENARIOS)
+def robot(request) -> FlexibleJointRobot:
+    return scenario_robot(request.param)
+
+
+def random_state(robot: FlexibleJointRobot, rng: np.random.Generator) -> PlantState:
+    """Inside the joint limits, links and motors moving at up to 1 rad/s apart from each other,
+    springs carrying gravity plus up to 20 % of the torque limits."""
+    low, high = robot.lower_limit_rad, robot.upper_limit_rad
+    q = rng.uniform(low + 0.1 * (high - low), high - 0.1 * (high - low))
+    limit = robot.description.drives.torque_limit_nm
+    h = robot.gravity(q) + rng.uniform(-0.2, 0.2, 6) * limit
+    v = rng.uniform(-1.0, 1.0, 6)
+    return PlantState(q, v, q + h / robot.stiffness_nm_per_rad, v + rng.uniform(-0.5, 0.5, 6))
+
+
+def relative_difference(x: np.ndarray, reference: np.ndarray) -> float:
+    """Largest difference per block (q, v, theta, theta'), relative to the block's largest entry."""
+    blocks = zip(np.split(x, 4), np.split(reference, 4))
+    return max(float(np.max(np.abs(a - b)) / np.max(np.abs(b))) for a, b in blocks)
+
+
+def test_rebuilt_model_has_the_same_dynamics(robot):
+    """ABA of the model rebuilt in C++ from plain arrays equals pinocchio.aba of the Python model
+    to 1e-12 relative at random q, v, tau, gravity included (measured: at most 2e-13; the kernel's
+    ABA runs in Pinocchio's WORLD convention, pinocchio.aba in LOCAL, so they differ by rounding)."""
+    step = compiled_step(robot)
+    data = robot.model.createData()
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for _ in range(50):
+        q, v = rng.uniform(-3.0, 3.0, 6), rng.uniform(-2.0, 2.0, 6)
+        tau = rng.uniform(-1.0, 1.0, 6) * robot.description.drives.torque_limit_nm
+        expected = pin.aba(robot.model, data, q, v, tau)
+        worst = max(worst, float(np.max(np.abs(step.aba(q, v, tau) - expected)) / np.max(np.abs(expected))))
+    assert worst <= 1e-12
+
+
+@pytest.mark.parametrize("substeps", [1, 3, 7])
+def test_compiled_period_matches_numpy(robot, substeps):
+    """One period from 20 random states and torques: compiled and numpy agree to 1e-10 relative
+    per block (measured: at most 4e-12, with no payload; 4e-13 with it), and the period did move
+    the state by far more than that."""
+    rng = np.random.default_rng(substeps)
+    worst, moved = 0.0, np.inf
+    for _ in range(20):
+        start = random_state(robot, rng)
+        tau = robot.gravity(start.q) + rng.uniform(-0.5, 0.5, 6) * robot.description.drives.torque_limit_nm
+        compiled = FlexibleJointPlant(robot, start, "compiled")
+        reference = FlexibleJointPlant(robot, start, "numpy")
+        compiled.advance(tau, PERIOD_S, substeps)
+        reference.advance(tau, PERIOD_S, substeps)
+        worst = max(worst, relative_difference(compiled.state_vector, reference.state_vector))
+        moved = min(moved, relative_difference(start.as_vector(), reference.state_vector))
+    assert worst <= 1e-10
+    assert moved > 1e-6
+
+
+def test_one_second_of_the_simulator_matches_numpy():
+    """1,000 periods of the nominal simulator's plant from rest under a varying torque: the compiled
+    run stays within 1e-10 of the numpy one at every period, relative to each block's largest
+    entry over the run (errors do not build up)."""
+    simulator = Simulator.from_files()
+    robot, substeps = simulator.robot, simulator.integrator.substeps
+    start = simulator.plant.state
+    compiled = FlexibleJointPlant(robot, start, "compiled")
+    reference = FlexibleJointPlant(robot, start, "numpy")
+    gravity, limit = robot.gravity(start.q), robot.description.drives.torque_limit_nm
+    frequency_hz = np.array([1.0, 1.5, 2.0, 3.0, 2.5, 4.0])
+    difference, scale = np.zeros(4), np.zeros(4)
+    for i in range(1000):
+        tau = gravity + 0.1 * limit * np.sin(2 * np.pi * frequency_hz * i * PERIOD_S)
+        compiled.advance(tau, PERIOD_S, substeps)
+        reference.advance(tau, PERIOD_S, substeps)
+        blocks = np.abs(reference.state_vector).reshape(4, 6)
+        difference = np.maximum(difference, np.max(np.abs(compiled.state_vector - reference.state_vector).reshape(4, 6), axis=1))
+        scale = np.maximum(scale, np.max(blocks, axis=1))
+    assert np.max(np.abs(reference.state.q - start.q)) > 0.01  # the arm really moved
+    assert np.max(difference / scale) <= 1e-10
+
+
+def test_the_plant_runs_the_compiled_step(nominal_robot, monkeypatch):
+    """The simulator's plant is the compiled one by default, and its period makes no Python
+    Pinocchio call: with pinocchio.aba broken the compiled plant still advances, the numpy one fails."""
+    assert Simulator.from_files().plant.implementation == "compiled"
+
+    def broken(*args):
+        raise AssertionError("pinocchio.aba called from Python")
+
+    monkeypatch.setattr(plant_module.pin, "aba", broken)
+    compiled = FlexibleJointPlant.at_rest(nominal_robot, np.zeros(6))
+    before = compiled.state_vector.copy()
+    compiled.advance(np.full(6, 100.0), PERIOD_S, 3)
+    assert np.max(np.abs(compiled.state_vector - before)) > 0.0
+    with pytest.raises(AssertionError, match="called from Python"):
+        FlexibleJointPlant.at_rest(nominal_robot, np.zeros(6), "numpy").advance(np.full(6, 100.0), PERIOD_S, 3)
+
+
+def test_unknown_implementation_is_refused(nominal_robot):
+    with pytest.raises(ValueError, match="'fortran'"):
+        FlexibleJointPlant.at_rest(nominal_robot, np.zeros(6), "fortran")
+
+
+def test_bad_arrays_are_refused_not_copied(nominal_robot):
+    """The state is advanced in place, so an array the call would have to convert (wrong dtype,
+    not contiguous, read-only) is an error, as are wrong sizes and step arguments."""
+    step = compiled_step(nominal_robot)
+    x, tau = FlexibleJointPlant.at_rest(nominal_robot, np.zeros(6)).state.as_vector(), np.zeros(6)
+    step.advance(x, tau, PERIOD_S, 3)  # the good call
+    good = x.copy()
+    for bad_x in (np.zeros(24, dtype=np.float32), np.zeros(24).tolist()):
+        with pytest.raises(TypeError):
+            step.advance(bad_x, tau, PERIOD_S, 3)
+    read_only = np.zeros(24)
+    read_only.flags.writeable = False
+    with pytest.raises(TypeError):
+        step.advance(read_only, tau, PERIOD_S, 3)
+    with pytest.raises(TypeError):
+        step.advance(x, np.zeros(6, dtype=np.int64), PERIOD_S, 3)
+    with pytest.raises(ValueError, match="x must have 24 entries, got 23"):
+        step.advance(np.zeros(23), tau, PERIOD_S, 3)
+    with pytest.raises(ValueError, match="x must be contiguous"):
+        step.advance(np.zeros(48)[::2], tau, PERIOD_S, 3)
+    with pytest.raises(ValueError, match="tau must have 6 entries, got 5"):
+        step.advance(x, np.zeros(5), PERIOD_S, 3)
+    with pytest.raises(ValueError, match="duration_s"):
+        step.advance(x, tau, 0.0, 3)
+    with pytest.raises(ValueError, match="substeps"):
+        step.advance(x, tau, PERIOD_S, 0)
+    assert np.array_equal(x, good)  # the refused calls left the state alone
+
+
+def test_unsupported_joint_is_refused():
+    eye = np.eye(4)[None]
+    with pytest.raises(ValueError, match="JointModelFreeFlyer is not supported"):
+        fjrc_kernel.FlexibleJointStep(
+            ["JointModelFreeFlyer"], [0], eye, np.zeros((1, 3)), np.ones(1), np.zeros((1, 3)),
+            np.eye(3)[None], np.zeros(6), np.ones(1), np.ones(1), np.ones(1),
+        )
