@@ -20,7 +20,7 @@ SCENARIOS = sorted(path.stem for path in (config_dir() / "scenarios").glob("*.ya
 
 
 def scenario_robot(name: str) -> FlexibleJointRobot:
-    files = [config_dir() / "robot.yaml", config_dir() / "simulator.yaml", config_dir() / "scenarios" / f"{name}.yaml"]
+    files = [config_dir() / name for name in ("robot.yaml", "simulator.yaml", f"scenarios/{name}.yaml")]
     config, description = read_configuration(load_parameter_files(files, NODE_NAME))
     return build_plant_robot(description, config.plant)
 
@@ -100,7 +100,8 @@ def test_one_second_of_the_simulator_matches_numpy():
         compiled.advance(tau, PERIOD_S, substeps)
         reference.advance(tau, PERIOD_S, substeps)
         blocks = np.abs(reference.state_vector).reshape(4, 6)
-        difference = np.maximum(difference, np.max(np.abs(compiled.state_vector - reference.state_vector).reshape(4, 6), axis=1))
+        error = np.abs(compiled.state_vector - reference.state_vector).reshape(4, 6)
+        difference = np.maximum(difference, np.max(error, axis=1))
         scale = np.maximum(scale, np.max(blocks, axis=1))
     assert np.max(np.abs(reference.state.q - start.q)) > 0.01  # the arm really moved
     assert np.max(difference / scale) <= 1e-10
@@ -120,7 +121,8 @@ def test_the_plant_runs_the_compiled_step(nominal_robot, monkeypatch):
     compiled.advance(np.full(6, 100.0), PERIOD_S, 3)
     assert np.max(np.abs(compiled.state_vector - before)) > 0.0
     with pytest.raises(AssertionError, match="called from Python"):
-        FlexibleJointPlant.at_rest(nominal_robot, np.zeros(6), "numpy").advance(np.full(6, 100.0), PERIOD_S, 3)
+        numpy_plant = FlexibleJointPlant.at_rest(nominal_robot, np.zeros(6), "numpy")
+        numpy_plant.advance(np.full(6, 100.0), PERIOD_S, 3)
 
 
 def test_unknown_implementation_is_refused(nominal_robot):

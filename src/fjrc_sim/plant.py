@@ -38,8 +38,8 @@ calls per sub-step (about 60 for the textbook form). A 1 ms period of the nomina
 costs about 90 us, against about 145 us for the previous, 25-call form and about 350 us
 textbook; ABA is about half of it.
 
-Compiled (the default, ``integrator_implementation: compiled``)
-----------------------------------------------------------------
+Compiled (the default)
+----------------------
 The same RK4 on the same equations, the whole period in one call into C++
 (``fjrc_kernel``, built from ``kernel/`` at the repository root): Pinocchio's ABA, used
 header-only on a copy of this robot's model rebuilt from plain arrays (:func:`compiled_step`),
@@ -102,9 +102,13 @@ class FlexibleJointPlant:
     ``implementation`` is one of :data:`INTEGRATOR_IMPLEMENTATIONS`.
     """
 
-    def __init__(self, robot: FlexibleJointRobot, state: PlantState, implementation: str = "compiled") -> None:
+    def __init__(
+        self, robot: FlexibleJointRobot, state: PlantState, implementation: str = "compiled"
+    ) -> None:
         if implementation not in INTEGRATOR_IMPLEMENTATIONS:
-            raise ValueError(f"implementation must be one of {INTEGRATOR_IMPLEMENTATIONS}, got {implementation!r}")
+            raise ValueError(
+                f"implementation must be one of {INTEGRATOR_IMPLEMENTATIONS}, got {implementation!r}"
+            )
         self.robot = robot
         self.implementation = implementation
         self._kernel = compiled_step(robot) if implementation == "compiled" else None
@@ -148,7 +152,9 @@ class FlexibleJointPlant:
         self.state = state
 
     @classmethod
-    def at_rest(cls, robot: FlexibleJointRobot, q: np.ndarray, implementation: str = "compiled") -> FlexibleJointPlant:
+    def at_rest(
+        cls, robot: FlexibleJointRobot, q: np.ndarray, implementation: str = "compiled"
+    ) -> FlexibleJointPlant:
         """Arm still at ``q`` with the springs wound so that K (theta - q) = G(q)."""
         q = np.asarray(q, dtype=float)
         theta = q + robot.gravity(q) / robot.stiffness_nm_per_rad
@@ -286,7 +292,12 @@ def compiled_step(robot: FlexibleJointRobot) -> fjrc_kernel.FlexibleJointStep:
 
 
 def time_advance(
-    plant: FlexibleJointPlant, tau: np.ndarray, substeps: int, periods: int, idle_s: float = 0.0, period_s: float = 1e-3
+    plant: FlexibleJointPlant,
+    tau: np.ndarray,
+    substeps: int,
+    periods: int,
+    idle_s: float = 0.0,
+    period_s: float = 1e-3,
 ) -> float:
     """Median wall time in us of ``periods`` calls of ``plant.advance(tau, period_s, substeps)``,
     with ``idle_s`` of ``time.sleep`` before each (0: a hot loop; 0.7e-3: what a 1 kHz realtime
