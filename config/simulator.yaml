@@ -21,6 +21,11 @@ fjrc_sim:
     # 1e-5 is 1/20 or less of the lightest physical modal damping ratio of the 165 kg plants
     # (2e-4 to 5e-4 over the workspace); with no payload the wrist mode has only about 2e-5.
     auto_substeps_max_damping_ratio: 1.0e-5
+    # compiled: each period is one call into C++ (fjrc_kernel, built from kernel/): RK4 on
+    # Pinocchio's ABA; numpy: the same RK4 as numpy and pinocchio.aba calls, the reference the
+    # compiled one is tested against (tests/test_kernel.py: 4e-12 relative or better per period).
+    # fjrc_sim.plant.time_advance times both.
+    integrator_implementation: compiled
     # start at rest here, springs wound so that K (theta - q) = G(q): the first point of the
     # default reference (config/trajectory.yaml), so the controller starts without an error
     initial_q_rad: [-0.262635, 0.361993, -0.133238, 0.0, -1.075565, 0.262635]

@@ -92,6 +92,13 @@ CASES = [
     ("fjrc_sim", "simulator.yaml", "plant.stifness_scale", 1.0, "unknown parameter.*plant.stifness_scale"),
     (
         "fjrc_sim",
+        "simulator.yaml",
+        "integrator_implementation",
+        "fortran",
+        "'integrator_implementation' must be one of",
+    ),
+    (
+        "fjrc_sim",
         "robot.yaml",
         "robot.drives.stiffness_nm_per_rad",
         [4.0e6, -5.0e6, 2.5e6, 4.0e5, 4.0e5, 2.0e5],

@@ -108,9 +108,10 @@ def test_one_second_of_the_simulator_matches_numpy():
 
 
 def test_the_plant_runs_the_compiled_step(nominal_robot, monkeypatch):
-    """The simulator's plant is the compiled one by default, and its period makes no Python
-    Pinocchio call: with pinocchio.aba broken the compiled plant still advances, the numpy one fails."""
+    """The simulator's plant is the compiled one by default (``integrator_implementation``), and
+    its period makes no Python Pinocchio call: with pinocchio.aba broken the compiled plant still advances, the numpy one fails."""
     assert Simulator.from_files().plant.implementation == "compiled"
+    assert Simulator.from_files(overrides={"integrator_implementation": "numpy"}).plant.implementation == "numpy"
 
     def broken(*args):
         raise AssertionError("pinocchio.aba called from Python")

@@ -38,8 +38,8 @@ calls per sub-step (about 60 for the textbook form). A 1 ms period of the nomina
 costs about 90 us, against about 145 us for the previous, 25-call form and about 350 us
 textbook; ABA is about half of it.
 
-Compiled (the default)
-----------------------
+Compiled (the default, simulator parameter ``integrator_implementation: compiled``)
+-----------------------------------------------------------------------------------
 The same RK4 on the same equations, the whole period in one call into C++
 (``fjrc_kernel``, built from ``kernel/`` at the repository root): Pinocchio's ABA, used
 header-only on a copy of this robot's model rebuilt from plain arrays (:func:`compiled_step`),

@@ -44,7 +44,7 @@ from fjrc_sim.modes import (
     rk4_substeps,
     sample_poses,
 )
-from fjrc_sim.plant import FlexibleJointPlant, PlantState
+from fjrc_sim.plant import INTEGRATOR_IMPLEMENTATIONS, FlexibleJointPlant, PlantState
 from fjrc_sim.robot import N_JOINTS, FlexibleJointRobot, RobotDescription
 
 NODE_NAME = "fjrc_sim"
@@ -85,6 +85,7 @@ class SimulatorConfig:
     mode: str
     control_period_s: float
     substeps: int  # RK4 sub-steps per period; 0 = choose from the stiffest mode
+    integrator_implementation: str  # "compiled" (fjrc_kernel) or "numpy" (the reference), fjrc_sim.plant
     auto_substeps_max_damping_ratio: float  # bound on the damping RK4 may add (auto only)
     initial_q_rad: np.ndarray  # (6,)
     plant: PlantScaling
@@ -119,6 +120,7 @@ class SimulatorConfig:
             mode=read.string("mode", choices=MODES),
             control_period_s=period,
             substeps=read.integer("substeps", minimum=0),
+            integrator_implementation=read.string("integrator_implementation", choices=INTEGRATOR_IMPLEMENTATIONS),
             auto_substeps_max_damping_ratio=read.number("auto_substeps_max_damping_ratio", positive=True),
             initial_q_rad=read.vector("initial_q_rad", N_JOINTS),
             plant=PlantScaling(
@@ -213,7 +215,7 @@ class Simulator:
         if np.any(q0 < low) or np.any(q0 > high):
             raise ParameterError(f"'initial_q_rad' {q0.tolist()} is outside the joint limits {low} .. {high}")
         self.integrator = choose_substeps(self.robot, config)
-        self.plant = FlexibleJointPlant.at_rest(self.robot, q0)
+        self.plant = FlexibleJointPlant.at_rest(self.robot, q0, config.integrator_implementation)
         self._period_s = config.control_period_ns * 1e-9
         self._torque_limit = description.drives.torque_limit_nm.copy()
         self._hold_stiffness = (
