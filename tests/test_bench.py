@@ -114,7 +114,9 @@ def test_the_benchmark_runs_its_cores_in_a_tiny_configuration_and_writes_every_k
     assert results["lockstep_rtf"] is None  # not measured with --skip-ros
     # the numpy baseline computes the same M, C, G as Pinocchio
     assert results["baseline_numpy_dynamics_max_relative_deviation"] < 1e-10
-    assert results["python_work_tick_us_hot"] > 0 and results["python_slowdown_after_sleep_idle_poll"] > 0
+    assert set(results["plant_period_us_median_by_implementation"]) == {"compiled", "numpy"}
+    assert results["plant_speedup_compiled_vs_numpy"] > 0
+    assert results["controller_tick_us_median_after_sleep_idle_poll"] > 0
 
 
 @pytest.mark.slow

@@ -47,13 +47,11 @@ and the stages written out as in :meth:`FlexibleJointPlant.derivative`. It agree
 matrix form above to 4e-12 relative or better over a period (tests/test_kernel.py). Besides its
 own cost, each Python or numpy call left on the 1 kHz path costs several times more in a
 realtime run than in a hot loop (caches gone cold while the process waits for the next
-period), which a single call avoids. :func:`time_advance` measures both.
+period), which a single call avoids (``fjrc-bench``: ``plant_period_us_*``).
 """
 
 from __future__ import annotations
 
-import statistics
-import time
 from dataclasses import dataclass
 
 import fjrc_kernel
@@ -290,23 +288,3 @@ def compiled_step(robot: FlexibleJointRobot) -> fjrc_kernel.FlexibleJointStep:
         inverse_inertia_per_kg_m2=1.0 / robot.reflected_inertia_kg_m2,
     )
 
-
-def time_advance(
-    plant: FlexibleJointPlant,
-    tau: np.ndarray,
-    substeps: int,
-    periods: int,
-    idle_s: float = 0.0,
-    period_s: float = 1e-3,
-) -> float:
-    """Median wall time in us of ``periods`` calls of ``plant.advance(tau, period_s, substeps)``,
-    with ``idle_s`` of ``time.sleep`` before each (0: a hot loop; 0.7e-3: what a 1 kHz realtime
-    loop leaves idle between periods, when caches go cold). Advances ``plant``'s state."""
-    samples = []
-    for _ in range(periods):
-        if idle_s:
-            time.sleep(idle_s)
-        start = time.perf_counter()
-        plant.advance(tau, period_s, substeps)
-        samples.append(time.perf_counter() - start)
-    return statistics.median(samples) * 1e6

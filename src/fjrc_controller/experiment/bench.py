@@ -10,7 +10,10 @@ every repeat, rates the median over the repeats. What each figure is:
 Cores (no ROS), on the configuration in use (``$FJRC_CONFIG_DIR`` or ``config/``):
 - ``sim_step_us_*``: one 1 ms ``Simulator.advance`` of the nominal plant with its own
   sub-steps, under a torque varying about gravity; ``sim_rtf``: simulated over wall seconds
-  of a run of such steps.
+  of a run of such steps (the simulator's ``integrator_implementation``, compiled by default).
+  ``plant_period_us_*_by_implementation``: the plant's 1 ms period alone, ``compiled``
+  (``fjrc_kernel``) and ``numpy`` (the reference), back to back and each after a 0.7 ms sleep
+  (``after_sleep``, as a realtime loop runs it), with the ratios ``plant_speedup_compiled_vs_numpy*``.
 - ``controller_tick_us_*_by_law``: one ``law.update`` with the configured gains along the
   planned reference, the state a few mrad off it; for ``ct_hinf`` that includes h_d, h_d',
   h_d'' looked up in the reference's ``DesiredTorqueTable`` as the supervisor does (the lookup
@@ -47,6 +50,11 @@ The machine:
   process spins on the other CPU, over the same alone: 1.1 to 2.0 on this machine within an hour,
   so nodes in separate processes that compute at the same time slow each other down, one reason
   the loops across processes are slower than in one.
+
+Idle polling (``fjrc-run --idle-poll``, :mod:`fjrc_controller.experiment.idle_poll`):
+- ``controller_tick_us_median_after_sleep``: the lockstep law's tick, each after a 0.7 ms sleep,
+  as a realtime loop runs it; ``..._idle_poll`` the same with the pollers running.
+- ``lockstep_rtf_idle_poll`` and ``realtime_idle_poll``: the loops of above under ``--idle-poll``.
 """
 
 from __future__ import annotations
@@ -357,7 +365,7 @@ def bench_simulator(sizes: Sizes) -> dict[str, Any]:
         ivp_steps += ivp
     median_us = percentile_us(steps, 50)
     ivp_median_us = percentile_us(ivp_steps, 50)
-    return {
+    return plant_periods(sizes) | {
         "sim_step_us_median": median_us,
         "sim_step_us_p99": percentile_us(steps, 99),
         "sim_rtf": statistics.median(rtf),
@@ -365,6 +373,39 @@ def bench_simulator(sizes: Sizes) -> dict[str, Any]:
         "baseline_sim_step_solve_ivp_us_median": ivp_median_us,
         "baseline_sim_step_solve_ivp_max_deviation_rad": ivp_deviation,
         "sim_step_speedup_vs_solve_ivp": ivp_median_us / median_us,
+    }
+
+
+def plant_periods(sizes: Sizes) -> dict[str, Any]:
+    """One 1 ms ``FlexibleJointPlant.advance`` of the nominal plant per implementation
+    (``integrator_implementation``), back to back and each after a 0.7 ms sleep, as a realtime
+    loop leaves its CPU idle between periods: the two kinds alternate, repeat by repeat."""
+    from fjrc_sim.plant import INTEGRATOR_IMPLEMENTATIONS, FlexibleJointPlant
+    from fjrc_sim.simulator import Simulator
+
+    sim = Simulator.from_files()
+    tau = sim.robot.gravity(sim.config.initial_q_rad)
+    substeps = sim.integrator.substeps
+    hot: dict[str, list[float]] = {name: [] for name in INTEGRATOR_IMPLEMENTATIONS}
+    after_sleep: dict[str, list[float]] = {name: [] for name in INTEGRATOR_IMPLEMENTATIONS}
+    for _ in range(sizes.repeats):
+        for name in INTEGRATOR_IMPLEMENTATIONS:
+            plant = FlexibleJointPlant.at_rest(sim.robot, sim.config.initial_q_rad, name)
+
+            def advance(_: int, plant=plant) -> None:
+                plant.advance(tau, PERIOD_S, substeps)
+
+            hot[name] += time_calls(advance, sizes.sim_steps)
+            for _ in range(sizes.sim_steps // 4):
+                time.sleep(0.7e-3)
+                after_sleep[name] += time_calls(advance, 1)
+    hot_us = {name: percentile_us(samples, 50) for name, samples in hot.items()}
+    after_sleep_us = {name: percentile_us(samples, 50) for name, samples in after_sleep.items()}
+    return {
+        "plant_period_us_median_by_implementation": hot_us,
+        "plant_period_us_median_after_sleep_by_implementation": after_sleep_us,
+        "plant_speedup_compiled_vs_numpy": hot_us["numpy"] / hot_us["compiled"],
+        "plant_speedup_compiled_vs_numpy_after_sleep": after_sleep_us["numpy"] / after_sleep_us["compiled"],
     }
 
 
@@ -378,6 +419,7 @@ def controller_parameters(law: str) -> dict[str, Any]:
 
 def bench_laws(sizes: Sizes, lockstep_law: str) -> dict[str, Any]:
     from fjrc_controller.desired_torque import DesiredTorqueModel, DesiredTorqueTable
+    from fjrc_controller.experiment.idle_poll import IdlePollers
     from fjrc_controller.gains import LAW_NAMES
     from fjrc_controller.laws import law_from_parameters
     from fjrc_controller.trajectory import plan_from_files
@@ -429,12 +471,36 @@ def bench_laws(sizes: Sizes, lockstep_law: str) -> dict[str, Any]:
         if numpy_ticks:
             numpy_medians[label] = percentile_us(numpy_ticks, 50)
             speedups[label] = numpy_medians[label] / medians[label]
+    # the lockstep law's tick as a realtime loop runs it: after 0.7 ms asleep, without and with
+    # fjrc-run --idle-poll's pollers
+    _, law = law_from_parameters(ParameterReader(controller_parameters(lockstep_law), "fjrc_controller"), nominal)
+    with_table = lockstep_law == "ct_hinf"
+
+    def tick_after_sleep(i: int) -> None:
+        q, v, theta, theta_dot = states[i]
+        desired = table.at(float(times[i])) if with_table else None
+        time.sleep(0.7e-3)
+        started = time.perf_counter()
+        law.update(float(times[i]), q, v, theta, theta_dot, samples[i], PERIOD_S, desired=desired)
+        slept.append(time.perf_counter() - started)
+
+    slept: list[float] = []
+    for i in range(sizes.ticks):
+        tick_after_sleep(i)
+    after_sleep_us = percentile_us(slept, 50)
+    slept = []
+    with IdlePollers():
+        for i in range(sizes.ticks):
+            tick_after_sleep(i)
+    after_sleep_polled_us = percentile_us(slept, 50)
     sample_times = time_calls(lambda i: reference.sample(float(times[i])), sizes.ticks)
     result.update(
         {
             "controller_law": lockstep_law,
             "controller_tick_us_median": medians[lockstep_law],
             "controller_tick_us_p99": p99s[lockstep_law],
+            "controller_tick_us_median_after_sleep": after_sleep_us,
+            "controller_tick_us_median_after_sleep_idle_poll": after_sleep_polled_us,
             "controller_tick_us_median_by_law": medians,
             "controller_tick_us_p99_by_law": p99s,
             "reference_sample_us_median": percentile_us(sample_times, 50),
@@ -654,29 +720,10 @@ def python_work(iterations: int) -> float:
     return time.perf_counter() - started
 
 
-def work_after_sleeps(count: int, sleep_s: float, iterations: int) -> float:
-    """Median seconds of ``python_work(iterations)``, each call after a ``sleep_s`` sleep (none if 0)."""
-    durations = []
-    for _ in range(count):
-        if sleep_s:
-            time.sleep(sleep_s)
-        durations.append(python_work(iterations))
-    return statistics.median(durations)
-
-
 def bench_machine(sizes: Sizes) -> dict[str, Any]:
-    """Two things of this 2-vCPU machine that the loops across processes pay for:
-
-    - ``python_slowdown_with_other_cpu_busy``: a Python workload while another process spins on
-      the other CPU, over the same alone (1.1x-2.0x here within an hour): nodes in separate
-      processes that compute at the same time slow each other down;
-    - ``python_slowdown_after_sleep``: a tick-sized workload (~0.2 ms) right after a 0.7 ms sleep,
-      as a node's work comes in a 1 kHz loop, over the same back to back; and
-      ``python_slowdown_after_sleep_idle_poll`` the same with ``fjrc-run --idle-poll``'s pollers
-      running (:mod:`fjrc_controller.experiment.idle_poll`).
-    """
-    from fjrc_controller.experiment.idle_poll import IdlePollers
-
+    """How much one Python thread slows down while another process keeps the other CPU busy
+    (1.1x-2.0x on this 2-vCPU machine): what processes that compute at the same time (the nodes
+    of a run across processes) cost each other."""
     iterations = 20_000  # about 40 ms here
     alone = statistics.median(python_work(iterations) for _ in range(sizes.repeats))
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
@@ -686,18 +733,7 @@ def bench_machine(sizes: Sizes) -> dict[str, Any]:
     finally:
         busy.kill()
         busy.wait()
-    tick_iterations, sleep_s = 100, 0.7e-3
-    hot = work_after_sleeps(sizes.sim_steps, 0.0, tick_iterations)
-    after_sleep = work_after_sleeps(sizes.sim_steps, sleep_s, tick_iterations)
-    with IdlePollers():
-        time.sleep(0.1)
-        after_sleep_polled = work_after_sleeps(sizes.sim_steps, sleep_s, tick_iterations)
-    return {
-        "python_slowdown_with_other_cpu_busy": shared / alone,
-        "python_work_tick_us_hot": hot * 1e6,
-        "python_slowdown_after_sleep": after_sleep / hot,
-        "python_slowdown_after_sleep_idle_poll": after_sleep_polled / hot,
-    }
+    return {"python_slowdown_with_other_cpu_busy": shared / alone}
 
 
 # -- report --------------------------------------------------------------------------------
