@@ -1,20 +1,26 @@
 """Keep every CPU from halting while a run lasts: one idle-priority busy loop per CPU.
 
-Why: on this machine (a KVM guest, 2 vCPUs), a vCPU with nothing to run halts, and Python code
-that runs after a halt is several times slower than in a hot loop: the ct_hinf law tick took
-58 us in a loop and 279 us when each tick followed a 0.7 ms sleep; with these pollers running,
-138-190 us (the rest of the difference is the host: see the README's performance section). A
-1 kHz loop across processes sleeps in every period, so every period pays it: the controller's
-main thread used 65 % of a CPU in a realtime run without the pollers, 36 % with them.
+Why: on this machine (a KVM guest, 2 vCPUs), code that runs right after its CPU sat idle is
+several times slower than in a hot loop: the ct_hinf law tick took 33-35 us back to back and
+104-135 us when each tick followed a 0.7 ms sleep, 34 us with these pollers running
+(``fjrc-bench``: ``controller_tick_us_median_after_sleep*``). The vCPU halts when idle, and what the
+tick had in its caches is gone when it wakes, as far as we can tell (a toy loop with a small
+working set slowed down 1.9x after the same sleep, and the pollers did not change that). A 1 kHz loop across processes sleeps in every period,
+so every period pays it: a realtime run across processes gave 621-725 Hz of fresh commands, miss
+ratio 0.25-0.36, latency p99 2.7-2.9 ms without the pollers and 944-958 Hz, 0.042-0.055, p99
+840-960 us with them (two ``fjrc-bench`` runs).
 
 Real-time Linux keeps cores out of deep idle states for the same reason (the ``idle=poll`` kernel
 parameter, or 0 written to ``/dev/cpu_dma_latency`` as cyclictest does). Neither reaches this guest
 from user space: it has no cpuidle driver (``/sys/devices/system/cpu/cpuidle/current_driver`` is
 ``none``), and the ``/dev/cpu_dma_latency`` request measured no change. A process under
 ``SCHED_IDLE`` runs only when its CPU has nothing else to do, so the pollers take no time from
-the nodes, the recorder or DDS; what they cost is a CPU that is never idle (power, and on a host
-that puts the two vCPUs on one core's hyperthreads, the other vCPU's speed), which is why they are
-an option (``fjrc-run --idle-poll``) and not the default.
+the nodes, the recorder or DDS. What they cost is a CPU that is never idle: power, and the speed
+of code on the other vCPU (a Python loop runs 1.0-1.5x slower while another process spins, as
+if the two vCPUs shared a core). A loop that never sleeps pays that and gains
+nothing: lockstep runs, which compute flat out, were slower with the pollers (in one process
+1.0-1.5x real time against 2.1-2.3, across processes 0.94-1.01 against 0.95-1.41). Hence an
+option for realtime runs (``fjrc-run --idle-poll``), not the default.
 """
 
 from __future__ import annotations
