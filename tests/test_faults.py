@@ -738,9 +738,10 @@ def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> d
         processes["fjrc_controller"].wait(timeout=10)
         if mode == "realtime":  # the drives hold the arm
             # for 3 s before the restart: a controller restarted 0.5 s after the kill received
-            # nothing at all (not even /clock) in 3 of 4 fresh-clone suite runs of session 3, never
-            # in 14 runs of the test by itself; Fast DDS has open reports of a process restarted
-            # after a SIGKILL that gets no data over shared memory (eProsima/Fast-DDS#5053, #5469)
+            # nothing at all (not even /clock) in both fresh-clone suite runs and 1 of 6 runs of this
+            # file in session 3, never in 7 runs of the test alone or with the other kill tests;
+            # Fast DDS has open reports of a process restarted after a SIGKILL that gets no data
+            # over shared memory (eProsima/Fast-DDS#5053, #5469). Cause not proven.
             at_kill = probe.sim_time_ns
             assert spin_until(executor, lambda: probe.sim_time_ns > at_kill + 3_000_000_000, timeout_s=60.0)
         else:  # the loop stalls and the simulator re-publishes its state
