@@ -1,6 +1,6 @@
 """``fjrc-bench``: what the simulator, the laws, the closed loop, the LMI and the recorder cost here.
 
-    fjrc-bench --json bench.json           # everything, about 3 minutes on 2 cores
+    fjrc-bench --json bench.json           # everything, about 4 minutes on 2 cores
     fjrc-bench --quick --json /tmp/b.json  # tiny sizes: every part runs, the numbers mean little
 
 Prints a table and writes every figure to ``--json``; all are measured in this run and
