@@ -84,6 +84,7 @@ from fjrc_sim.config import ParameterReader, config_dir, load_parameter_files
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 PERIOD_S = 1e-3
+IDLE_BETWEEN_PERIODS_S = 0.7e-3  # what a 1 kHz realtime loop leaves its CPU idle, about
 SCENARIO = "nominal"
 LMI_VERTEX_COUNTS = (8, 64, 256)
 ROS_KEYS = (
@@ -136,11 +137,14 @@ def percentile_us(samples_s: Sequence[float], q: float) -> float:
     return float(np.percentile(np.asarray(samples_s), q) * 1e6)
 
 
-def time_calls(call: Callable[[int], object], count: int) -> list[float]:
-    """Wall seconds of each ``call(i)`` for i in range(count)."""
+def time_calls(call: Callable[[int], object], count: int, sleep_s: float = 0.0) -> list[float]:
+    """Wall seconds of each ``call(i)`` for i in range(count); with ``sleep_s``, each call comes
+    after that long asleep (not timed), as in a loop that idles between its periods."""
     clock = time.perf_counter
     out = []
     for i in range(count):
+        if sleep_s:
+            time.sleep(sleep_s)
         start = clock()
         call(i)
         out.append(clock() - start)
@@ -396,9 +400,7 @@ def plant_periods(sizes: Sizes) -> dict[str, Any]:
                 plant.advance(tau, PERIOD_S, substeps)
 
             hot[name] += time_calls(advance, sizes.sim_steps)
-            for _ in range(sizes.sim_steps // 4):
-                time.sleep(0.7e-3)
-                after_sleep[name] += time_calls(advance, 1)
+            after_sleep[name] += time_calls(advance, sizes.sim_steps // 4, sleep_s=IDLE_BETWEEN_PERIODS_S)
     hot_us = {name: percentile_us(samples, 50) for name, samples in hot.items()}
     after_sleep_us = {name: percentile_us(samples, 50) for name, samples in after_sleep.items()}
     return {
@@ -450,18 +452,20 @@ def bench_laws(sizes: Sizes, lockstep_law: str) -> dict[str, Any]:
     # ct_hinf as the supervisor runs it (h_d, h_d', h_d'' looked up in the reference's table, the
     # lookup timed with the law) and with them evaluated exactly every tick
     variants = [(name, name, name == "ct_hinf") for name in LAW_NAMES] + [("ct_hinf_exact", "ct_hinf", False)]
+    def law_and_tick(law_name: str, with_table: bool) -> tuple[Any, Callable[[int], None]]:
+        _, law = law_from_parameters(ParameterReader(controller_parameters(law_name), "fjrc_controller"), nominal)
+
+        def tick(i: int) -> None:
+            q, v, theta, theta_dot = states[i]
+            desired = table.at(float(times[i])) if with_table else None
+            law.update(float(times[i]), q, v, theta, theta_dot, samples[i], PERIOD_S, desired=desired)
+
+        return law, tick
+
     for label, law_name, with_table in variants:
         ticks, numpy_ticks = [], []
         for _ in range(sizes.repeats):
-            _, law = law_from_parameters(
-                ParameterReader(controller_parameters(law_name), "fjrc_controller"), nominal
-            )
-
-            def tick(i: int, law=law, with_table=with_table) -> None:
-                q, v, theta, theta_dot = states[i]
-                desired = table.at(float(times[i])) if with_table else None
-                law.update(float(times[i]), q, v, theta, theta_dot, samples[i], PERIOD_S, desired=desired)
-
+            law, tick = law_and_tick(law_name, with_table)
             ticks += time_calls(tick, sizes.ticks)
             if swap_dynamics(law, numpy_dynamics):
                 law.reset()
@@ -473,26 +477,10 @@ def bench_laws(sizes: Sizes, lockstep_law: str) -> dict[str, Any]:
             speedups[label] = numpy_medians[label] / medians[label]
     # the lockstep law's tick as a realtime loop runs it: after 0.7 ms asleep, without and with
     # fjrc-run --idle-poll's pollers
-    _, law = law_from_parameters(ParameterReader(controller_parameters(lockstep_law), "fjrc_controller"), nominal)
-    with_table = lockstep_law == "ct_hinf"
-
-    def tick_after_sleep(i: int) -> None:
-        q, v, theta, theta_dot = states[i]
-        desired = table.at(float(times[i])) if with_table else None
-        time.sleep(0.7e-3)
-        started = time.perf_counter()
-        law.update(float(times[i]), q, v, theta, theta_dot, samples[i], PERIOD_S, desired=desired)
-        slept.append(time.perf_counter() - started)
-
-    slept: list[float] = []
-    for i in range(sizes.ticks):
-        tick_after_sleep(i)
-    after_sleep_us = percentile_us(slept, 50)
-    slept = []
+    _, tick = law_and_tick(lockstep_law, lockstep_law == "ct_hinf")
+    after_sleep_us = percentile_us(time_calls(tick, sizes.ticks, sleep_s=IDLE_BETWEEN_PERIODS_S), 50)
     with IdlePollers():
-        for i in range(sizes.ticks):
-            tick_after_sleep(i)
-    after_sleep_polled_us = percentile_us(slept, 50)
+        after_sleep_polled_us = percentile_us(time_calls(tick, sizes.ticks, sleep_s=IDLE_BETWEEN_PERIODS_S), 50)
     sample_times = time_calls(lambda i: reference.sample(float(times[i])), sizes.ticks)
     result.update(
         {
@@ -684,26 +672,26 @@ def bench_realtime(
     )
     counters = last_counters(out / "bag", "fjrc_sim") if (out / "bag").exists() else {}
     window = counters.get("realtime_window_s", 0.0)
-    if in_process or idle_poll:
-        return {
-            name: {
-                "rate_hz": counters.get("control_rate_hz", math.nan),
-                "deadline_miss_ratio": counters.get("deadline_miss_ratio", math.nan),
-                "latency_us_p50": counters.get("command_latency_us_p50", math.nan),
-                "latency_us_p99": counters.get("command_latency_us_p99", math.nan),
-                "latency_us_max": counters.get("command_latency_us_max", math.nan),
-                "tick_rate_hz": counters.get("tick_rate_hz", math.nan),
-                "window_s": window,
-                "exit_code": code,
-            }
-        }
-    return {
-        "realtime_rate_hz": counters.get("control_rate_hz", math.nan),
-        "realtime_tick_rate_hz": counters.get("tick_rate_hz", math.nan),
+    figures = {
+        "rate_hz": counters.get("control_rate_hz", math.nan),
         "deadline_miss_ratio": counters.get("deadline_miss_ratio", math.nan),
         "latency_us_p50": counters.get("command_latency_us_p50", math.nan),
         "latency_us_p99": counters.get("command_latency_us_p99", math.nan),
         "latency_us_max": counters.get("command_latency_us_max", math.nan),
+        "tick_rate_hz": counters.get("tick_rate_hz", math.nan),
+        "window_s": window,
+        "exit_code": code,
+    }
+    if in_process or idle_poll:
+        return {name: figures}
+    # the run across processes under the issue's own key names
+    return {
+        "realtime_rate_hz": figures["rate_hz"],
+        "realtime_tick_rate_hz": figures["tick_rate_hz"],
+        "deadline_miss_ratio": figures["deadline_miss_ratio"],
+        "latency_us_p50": figures["latency_us_p50"],
+        "latency_us_p99": figures["latency_us_p99"],
+        "latency_us_max": figures["latency_us_max"],
         "realtime_tick_interval_us_p99": counters.get("tick_interval_us_p99", math.nan),
         "realtime_window_s": window,
         "realtime_run": {"exit_code": code, "window_at_least_requested": window >= sizes.realtime_duration_s},
