@@ -444,7 +444,7 @@ def main() -> int:
     if not args.skip_cost:
         say(f"\ntick cost: median of {args.tick_calls} calls (reference sampling not included)")
         start = time.perf_counter()
-        table = DesiredTorqueTable(DesiredTorqueModel(nominal), reference, period_s)
+        table = DesiredTorqueTable(DesiredTorqueModel(nominal), reference, period_s).build()
         say(f"  h_d table of the reference: {time.perf_counter() - start:.2f} s to build")
         calibration = min(
             timeit.repeat(

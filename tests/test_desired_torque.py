@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from fjrc_controller.desired_torque import DesiredTorqueModel
+from fjrc_controller.desired_torque import IMPLEMENTATIONS, DesiredTorqueModel
 from fjrc_controller.reference import SplineReference
 
 Q0 = np.array([0.0, 0.3, -0.3, 0.0, -1.2, 0.0])
@@ -35,11 +35,12 @@ def reference() -> SplineReference:
     )
 
 
-@pytest.fixture(scope="module")
-def model(robot_description):
+@pytest.fixture(scope="module", params=IMPLEMENTATIONS)
+def model(robot_description, request):
+    """Every check below runs on both implementations: the compiled one must pass the same bars."""
     from fjrc_sim.robot import FlexibleJointRobot
 
-    return DesiredTorqueModel(FlexibleJointRobot.build(robot_description))
+    return DesiredTorqueModel(FlexibleJointRobot.build(robot_description), request.param)
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +129,7 @@ def test_snap_enters_h_ddot_through_the_mass_matrix(model, pinocchio_model, refe
 def table(model, reference):
     from fjrc_controller.desired_torque import DesiredTorqueTable
 
-    return DesiredTorqueTable(model, reference, step_s=1e-3)
+    return DesiredTorqueTable(model, reference, step_s=1e-3).build()
 
 
 def test_the_table_is_exact_at_its_nodes_and_interpolates_to_1e8(model, reference, table):
@@ -148,3 +149,53 @@ def test_the_table_holds_outside_the_reference_like_the_reference(model, referen
         exact, read = model.evaluate(reference.sample(t)), table.at(t)
         np.testing.assert_array_equal(read.h, exact.h)
         np.testing.assert_array_equal(read.h_ddot, exact.h_ddot)
+
+
+def test_a_new_table_holds_no_node_and_fills_in_order_to_the_same_numbers(model, reference, table):
+    from fjrc_controller.desired_torque import DesiredTorqueTable
+
+    filled = DesiredTorqueTable(model, reference, step_s=1e-3)
+    assert filled.nodes_pending == table.nodes_pending + 2001 and not filled.complete
+    for count in [1, 4, 3, 97, 2] * 300:  # uneven groups, past the end
+        filled.extend(count)
+    assert filled.complete and filled.nodes_on_demand == 0
+    for t in np.concatenate((np.arange(0, 2001, 37) * 1e-3, np.random.default_rng(5).uniform(0.0, 2.0, 30))):
+        for field in ("h", "h_dot", "h_ddot"):
+            np.testing.assert_array_equal(getattr(filled.at(t), field), getattr(table.at(t), field))
+
+
+def test_a_read_ahead_of_the_filled_nodes_computes_them_there_and_counts_them(model, reference, table):
+    from fjrc_controller.desired_torque import DesiredTorqueTable
+
+    early = DesiredTorqueTable(model, reference, step_s=1e-3)
+    early.extend(10)
+    np.testing.assert_array_equal(early.at(0.0051).h_ddot, table.at(0.0051).h_ddot)  # filled
+    assert early.nodes_on_demand == 0
+    np.testing.assert_array_equal(early.at(0.5005).h_ddot, table.at(0.5005).h_ddot)  # interval 500
+    assert early.nodes_on_demand == 502 - 10 and early.nodes_pending == 2001 - 502
+    early.extend(4)  # filling goes on after the nodes read on demand
+    np.testing.assert_array_equal(early.at(0.5035).h, table.at(0.5035).h)
+    assert early.nodes_on_demand == 492
+
+
+def test_the_compiled_recursion_equals_the_numpy_one_to_rounding(robot_description, reference):
+    from fjrc_sim.robot import FlexibleJointRobot
+
+    robot = FlexibleJointRobot.build(robot_description)
+    compiled, numpy_form = (DesiredTorqueModel(robot, implementation) for implementation in IMPLEMENTATIONS)
+    sample = reference.sample_inside(np.linspace(0.0, 2.0, 401))
+    arguments = (sample.q, sample.qd, sample.qdd, sample.q3, sample.q4)
+    got, want = compiled.evaluate_batch(*arguments), numpy_form.evaluate_batch(*arguments)
+    for field in ("h", "h_dot", "h_ddot"):
+        scale = np.abs(getattr(want, field)).max()
+        assert np.abs(getattr(got, field) - getattr(want, field)).max() <= 1e-13 * scale, field
+    # arrays in another memory order are converted, not misread
+    one = compiled.evaluate_batch(*(np.asfortranarray(x[:3]) for x in arguments))
+    np.testing.assert_array_equal(one.h, got.h[:3])
+
+
+def test_an_unknown_implementation_is_refused(robot_description):
+    from fjrc_sim.robot import FlexibleJointRobot
+
+    with pytest.raises(ValueError, match="compiled, numpy.*'fortran'"):
+        DesiredTorqueModel(FlexibleJointRobot.build(robot_description), "fortran")

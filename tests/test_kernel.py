@@ -1,6 +1,7 @@
 """The compiled plant step (fjrc_kernel, ``integrator_implementation: compiled``) against the numpy
 form it replaces: the model it rebuilds, one period over random states for every scenario's plant,
-its argument checks, and that the plant really calls it."""
+its argument checks, and that the plant really calls it. Also the compiled h_d recursion's argument
+checks (its numbers: tests/test_desired_torque.py, which runs on both implementations)."""
 
 from __future__ import annotations
 
@@ -167,3 +168,20 @@ def test_unsupported_joint_is_refused():
             ["JointModelFreeFlyer"], [0], eye, np.zeros((1, 3)), np.ones(1), np.zeros((1, 3)),
             np.eye(3)[None], np.zeros(6), np.ones(1), np.ones(1), np.ones(1),
         )
+
+
+def test_desired_torque_refuses_bad_shapes_and_branched_chains(nominal_robot):
+    from fjrc_sim.robot import model_arrays
+
+    arrays = model_arrays(nominal_robot.model)
+    desired = fjrc_kernel.DesiredTorque(**arrays)
+    assert desired.joints == 6
+    rows = np.zeros((3, 6))
+    assert desired.evaluate_batch(rows, rows, rows, rows, rows).shape == (3, 3, 6)
+    with pytest.raises(ValueError, match=r"must all be \(samples, 6\)"):
+        desired.evaluate_batch(rows, rows, rows, rows, np.zeros((2, 6)))
+    with pytest.raises(ValueError, match=r"must all be \(samples, 6\)"):
+        desired.evaluate_batch(*[np.zeros((3, 5))] * 5)
+    branched = dict(arrays, parents=[0, 1, 1, 3, 4, 5])
+    with pytest.raises(ValueError, match="serial chain: joint 3's parent must be joint 2"):
+        fjrc_kernel.DesiredTorque(**branched)

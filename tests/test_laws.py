@@ -264,7 +264,7 @@ def test_ct_hinf_with_a_tabulated_h_d_gives_the_same_torque(nominal_robot, gains
         t, Q0 + 0.3 * np.sin(np.pi * t)[:, None] ** 2 * np.array([1, -1, 1, 1, -1, 1])
     )
     model = DesiredTorqueModel(nominal_robot)
-    table = DesiredTorqueTable(model, reference, step_s=1e-3)
+    table = DesiredTorqueTable(model, reference, step_s=1e-3).build()
     exact_law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)
     table_law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)
     for time_s in (0.1234, 0.5, 0.8765):

@@ -167,6 +167,30 @@ def test_a_law_that_uses_h_d_gets_the_exact_values_from_the_table(nominal_robot)
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * scale)
 
 
+def test_the_h_d_table_fills_during_the_ticks_ahead_of_every_read(nominal_robot):
+    """set_reference computes no node (a callback that built the whole table held the 1 kHz loop
+    for 0.44-0.6 s); work_ahead after each tick stays ahead of the ticks from the start."""
+    from fjrc_controller.desired_torque import DesiredTorqueModel
+    from fjrc_controller.supervisor import DESIRED_TORQUE_NODES_PER_TICK
+
+    law = DesiredTorqueLaw()
+    supervisor = Supervisor(config(), law, nominal_robot)
+    supervisor.set_reference(0.0, reference())
+    nodes = supervisor.desired_torque_nodes_pending
+    assert nodes == 1001
+    ticks = 0
+    while supervisor.desired_torque_nodes_pending:
+        t = ticks * 1e-3
+        ref = reference().sample(t)
+        supervisor.update(t, ref.q, ref.qd, ref.q, ref.qd, now_s=t)
+        supervisor.work_ahead()
+        ticks += 1
+    assert ticks == -(-nodes // DESIRED_TORQUE_NODES_PER_TICK)
+    assert supervisor.desired_torque_nodes_on_demand == 0
+    exact = DesiredTorqueModel(nominal_robot).evaluate(reference().sample((ticks - 1) * 1e-3))
+    np.testing.assert_allclose(law.desired.h, exact.h, rtol=1e-12)
+
+
 def test_hold_keeps_the_arm_still_when_the_true_payload_differs(robot_description, nominal_robot):
     """The model assumes 165 kg, the plant carries none: the hold must not move the arm."""
     from fjrc_sim.robot import FlexibleJointRobot

@@ -1,7 +1,14 @@
-// One control period of the flexible-joint plant of equations (1)-(2) as one call: RK4 sub-steps
-// on Pinocchio's ABA, as src/fjrc_sim/plant.py writes them (FlexibleJointPlant.derivative):
+// Two compiled calls of fjrc's 1 kHz loop.
+//
+// FlexibleJointStep: one control period of the flexible-joint plant of equations (1)-(2): RK4
+// sub-steps on Pinocchio's ABA, as src/fjrc_sim/plant.py writes them (FlexibleJointPlant.derivative):
 //
 //   q' = v,  v' = aba(q, v, h),  theta'' = (tau - D theta' - h) / J,  h = K (theta - q).
+//
+// DesiredTorque: h_d = RNEA(q_d, q_d', q_d'') and its exact h_d', h_d'' along a reference, the
+// recursion of src/fjrc_controller/desired_torque.py (DesiredTorqueModel.evaluate_batch, whose
+// docstring derives it) for a batch of samples: a few microseconds a sample against 45-210 us
+// for the numpy form, which pays ~60 numpy calls per batch.
 //
 // Pinocchio is used header-only: the model is rebuilt here from the arrays Python reads off
 // its pinocchio.Model (fjrc_sim.plant.compiled_step), so nothing links libpinocchio. ABA runs in
@@ -20,6 +27,7 @@
 #include <nanobind/stl/vector.h>
 
 #include <pinocchio/algorithm/aba.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/multibody.hpp>
 
 namespace nb = nanobind;
@@ -81,6 +89,49 @@ void check_vector(const char *name, size_t size, size_t expected, int64_t stride
     throw std::invalid_argument(std::string(name) + " must be contiguous");
 }
 
+// The per-joint arrays Python reads off its pinocchio.Model (fjrc_sim.plant.model_arrays).
+struct ModelArrays {
+  const std::vector<std::string> &joint_types;
+  const std::vector<int> &parents;
+  Input<nb::shape<-1, 4, 4>> placements;
+  Input<nb::shape<-1, 3>> axes;
+  Input<nb::ndim<1>> masses_kg;
+  Input<nb::shape<-1, 3>> levers_m;
+  Input<nb::shape<-1, 3, 3>> rotational_inertias_kg_m2;
+  Input<nb::shape<6>> gravity_m_s2;
+};
+
+Model build_model(const ModelArrays &a) {
+  const size_t n = a.joint_types.size();
+  if (a.parents.size() != n || a.placements.shape(0) != n || a.axes.shape(0) != n ||
+      a.masses_kg.shape(0) != n || a.levers_m.shape(0) != n || a.rotational_inertias_kg_m2.shape(0) != n)
+    throw std::invalid_argument("every per-joint array must have one row per joint (" +
+                                std::to_string(n) + ")");
+  Model model;
+  for (size_t i = 0; i < n; ++i) {
+    if (a.parents[i] < 0 || static_cast<size_t>(a.parents[i]) > i)
+      throw std::invalid_argument("joint " + std::to_string(i + 1) + ": parent " +
+                                  std::to_string(a.parents[i]) + " is not an earlier joint");
+    const double *t = a.placements.data() + 16 * i;
+    Eigen::Matrix3d rotation;
+    rotation << t[0], t[1], t[2], t[4], t[5], t[6], t[8], t[9], t[10];
+    const Eigen::Vector3d translation(t[3], t[7], t[11]);
+    const auto id = model.addJoint(a.parents[i], joint_model(a.joint_types[i], a.axes.data() + 3 * i),
+                                   pinocchio::SE3(rotation, translation), "joint_" + std::to_string(i + 1));
+    const double *c = a.levers_m.data() + 3 * i;
+    const double *r = a.rotational_inertias_kg_m2.data() + 9 * i;
+    Eigen::Matrix3d inertia;
+    inertia << r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8];
+    // assigned, not appendBodyToJoint: adding to the zero inertia would round the lever
+    model.inertias[id] = pinocchio::Inertia(a.masses_kg(i), Eigen::Vector3d(c[0], c[1], c[2]), inertia);
+  }
+  if (static_cast<size_t>(model.nq) != n || static_cast<size_t>(model.nv) != n)
+    throw std::invalid_argument("the model must have one coordinate per joint");
+  const double *g = a.gravity_m_s2.data();
+  model.gravity = pinocchio::Motion(Eigen::Vector3d(g[0], g[1], g[2]), Eigen::Vector3d(g[3], g[4], g[5]));
+  return model;
+}
+
 class FlexibleJointStep {
  public:
   FlexibleJointStep(const std::vector<std::string> &joint_types, const std::vector<int> &parents,
@@ -90,36 +141,14 @@ class FlexibleJointStep {
                     Input<nb::shape<6>> gravity_m_s2, Input<nb::ndim<1>> stiffness_nm_per_rad,
                     Input<nb::ndim<1>> motor_damping_nm_s_per_rad,
                     Input<nb::ndim<1>> inverse_inertia_per_kg_m2)
-      : n_(joint_types.size()) {
+      : n_(joint_types.size()),
+        model_(build_model({joint_types, parents, placements, axes, masses_kg, levers_m,
+                            rotational_inertias_kg_m2, gravity_m_s2})) {
     const size_t n = n_;
-    if (parents.size() != n || placements.shape(0) != n || axes.shape(0) != n ||
-        masses_kg.shape(0) != n || levers_m.shape(0) != n || rotational_inertias_kg_m2.shape(0) != n ||
-        stiffness_nm_per_rad.shape(0) != n || motor_damping_nm_s_per_rad.shape(0) != n ||
+    if (stiffness_nm_per_rad.shape(0) != n || motor_damping_nm_s_per_rad.shape(0) != n ||
         inverse_inertia_per_kg_m2.shape(0) != n)
       throw std::invalid_argument("every per-joint array must have one row per joint (" +
                                   std::to_string(n) + ")");
-    for (size_t i = 0; i < n; ++i) {
-      if (parents[i] < 0 || static_cast<size_t>(parents[i]) > i)
-        throw std::invalid_argument("joint " + std::to_string(i + 1) + ": parent " +
-                                    std::to_string(parents[i]) + " is not an earlier joint");
-      const double *t = placements.data() + 16 * i;
-      Eigen::Matrix3d rotation;
-      rotation << t[0], t[1], t[2], t[4], t[5], t[6], t[8], t[9], t[10];
-      const Eigen::Vector3d translation(t[3], t[7], t[11]);
-      const auto id = model_.addJoint(parents[i], joint_model(joint_types[i], axes.data() + 3 * i),
-                                      pinocchio::SE3(rotation, translation),
-                                      "joint_" + std::to_string(i + 1));
-      const double *c = levers_m.data() + 3 * i;
-      const double *r = rotational_inertias_kg_m2.data() + 9 * i;
-      Eigen::Matrix3d inertia;
-      inertia << r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8];
-      // assigned, not appendBodyToJoint: adding to the zero inertia would round the lever
-      model_.inertias[id] = pinocchio::Inertia(masses_kg(i), Eigen::Vector3d(c[0], c[1], c[2]), inertia);
-    }
-    if (static_cast<size_t>(model_.nq) != n || static_cast<size_t>(model_.nv) != n)
-      throw std::invalid_argument("the model must have one coordinate per joint");
-    const double *g = gravity_m_s2.data();
-    model_.gravity = pinocchio::Motion(Eigen::Vector3d(g[0], g[1], g[2]), Eigen::Vector3d(g[3], g[4], g[5]));
     data_ = Data(model_);
     k_ = Map<const VectorXd>(stiffness_nm_per_rad.data(), n);
     d_ = Map<const VectorXd>(motor_damping_nm_s_per_rad.data(), n);
@@ -195,10 +224,143 @@ class FlexibleJointStep {
   VectorXd h_, start_, point_, slope_, sum_;
 };
 
+
+typedef Eigen::Matrix<double, 6, 1> Vector6;
+typedef Eigen::Matrix<double, 6, 6> Matrix6;
+
+// Spatial vectors in Pinocchio's order: motion (linear v, angular w), force (force f, moment n).
+// a x b of two motions: (w_a x v_b + v_a x w_b, w_a x w_b)
+Vector6 motion_cross(const Vector6 &a, const Vector6 &b) {
+  Vector6 r;
+  r.head<3>() = a.tail<3>().cross(b.head<3>()) + a.head<3>().cross(b.tail<3>());
+  r.tail<3>() = a.tail<3>().cross(b.tail<3>());
+  return r;
+}
+
+// m x* f of a motion and a force: (w x f, w x n + v x f)
+Vector6 force_cross(const Vector6 &m, const Vector6 &f) {
+  Vector6 r;
+  r.head<3>() = m.tail<3>().cross(f.head<3>());
+  r.tail<3>() = m.tail<3>().cross(f.tail<3>()) + m.head<3>().cross(f.head<3>());
+  return r;
+}
+
+Eigen::Matrix3d skew(const Eigen::Vector3d &p) {
+  Eigen::Matrix3d x;
+  x << 0.0, -p(2), p(1), p(2), 0.0, -p(0), -p(1), p(0), 0.0;
+  return x;
+}
+
+// the matrix of (m x): [[w]x, [v]x; 0, [w]x]
+Matrix6 motion_cross_matrix(const Vector6 &m) {
+  Matrix6 x = Matrix6::Zero();
+  x.topLeftCorner<3, 3>() = skew(m.tail<3>());
+  x.topRightCorner<3, 3>() = skew(m.head<3>());
+  x.bottomRightCorner<3, 3>() = skew(m.tail<3>());
+  return x;
+}
+
+class DesiredTorque {
+ public:
+  DesiredTorque(const std::vector<std::string> &joint_types, const std::vector<int> &parents,
+                Input<nb::shape<-1, 4, 4>> placements, Input<nb::shape<-1, 3>> axes,
+                Input<nb::ndim<1>> masses_kg, Input<nb::shape<-1, 3>> levers_m,
+                Input<nb::shape<-1, 3, 3>> rotational_inertias_kg_m2, Input<nb::shape<6>> gravity_m_s2)
+      : n_(joint_types.size()),
+        model_(build_model({joint_types, parents, placements, axes, masses_kg, levers_m,
+                            rotational_inertias_kg_m2, gravity_m_s2})),
+        data_(model_) {
+    for (size_t i = 0; i < n_; ++i)
+      if (parents[i] != static_cast<int>(i))
+        throw std::invalid_argument("DesiredTorque needs a serial chain: joint " + std::to_string(i + 1) +
+                                    "'s parent must be joint " + std::to_string(i));
+    gravity_acceleration_ = -model_.gravity.toVector();  // a_0 = -g
+    axis_.resize(4 * n_);
+    velocity_.resize(n_);
+    acceleration_.resize(n_);
+    jerk_.resize(n_);
+    snap_.resize(n_);
+  }
+
+  size_t joints() const { return n_; }
+
+  // h_d, h_d', h_d'' (samples, 3, n) at samples of q_d to its 4th derivative (each (samples, n))
+  nb::ndarray<nb::numpy, double, nb::ndim<3>> evaluate_batch(Input<nb::ndim<2>> q, Input<nb::ndim<2>> qd,
+                                                              Input<nb::ndim<2>> qdd, Input<nb::ndim<2>> q3,
+                                                              Input<nb::ndim<2>> q4) {
+    const size_t samples = q.shape(0);
+    for (const auto *x : {&q, &qd, &qdd, &q3, &q4})
+      if (x->shape(0) != samples || x->shape(1) != n_)
+        throw std::invalid_argument("q, qd, qdd, q3 and q4 must all be (samples, " + std::to_string(n_) +
+                                    ")");
+    double *out = new double[samples * 3 * n_];
+    nb::capsule owner(out, [](void *p) noexcept { delete[] static_cast<double *>(p); });
+    for (size_t t = 0; t < samples; ++t)
+      evaluate(q.data() + t * n_, qd.data() + t * n_, qdd.data() + t * n_, q3.data() + t * n_,
+               q4.data() + t * n_, out + t * 3 * n_);
+    return nb::ndarray<nb::numpy, double, nb::ndim<3>>(out, {samples, 3, n_}, owner);
+  }
+
+ private:
+  // The recursion of DesiredTorqueModel.evaluate_batch for one sample; out: h, h', h'' (3, n)
+  void evaluate(const double *q, const double *qd, const double *qdd, const double *q3, const double *q4,
+                double *out) {
+    const long n = static_cast<long>(n_);
+    pinocchio::computeJointJacobians(model_, data_, Map<const VectorXd>(q, n));
+    Vector6 velocity = Vector6::Zero(), acceleration = Vector6::Zero(), jerk = Vector6::Zero(),
+            snap = Vector6::Zero();
+    for (size_t b = 0; b < n_; ++b) {  // outwards: S_b and its derivatives, the body's motion
+      Vector6 &s0 = axis_[4 * b], &s1 = axis_[4 * b + 1], &s2 = axis_[4 * b + 2], &s3 = axis_[4 * b + 3];
+      s0 = data_.J.col(b);
+      velocity += s0 * qd[b];
+      s1 = motion_cross(velocity, s0);
+      acceleration += s0 * qdd[b] + s1 * qd[b];
+      s2 = motion_cross(acceleration, s0) + motion_cross(velocity, s1);
+      jerk += s0 * q3[b] + 2.0 * s1 * qdd[b] + s2 * qd[b];
+      s3 = motion_cross(jerk, s0) + 2.0 * motion_cross(acceleration, s1) + motion_cross(velocity, s2);
+      snap += s0 * q4[b] + 3.0 * s1 * q3[b] + 3.0 * s2 * qdd[b] + s3 * qd[b];
+      velocity_[b] = velocity;
+      acceleration_[b] = acceleration;
+      jerk_[b] = jerk;
+      snap_[b] = snap;
+    }
+    Vector6 subtree[3] = {Vector6::Zero(), Vector6::Zero(), Vector6::Zero()};
+    for (long b = n - 1; b >= 0; --b) {  // inwards: each body's force and its derivatives, summed
+      const Vector6 &v = velocity_[b], &a = acceleration_[b], &j = jerk_[b], &s = snap_[b];
+      // I' = v x* I - I (v x), I'' = a x* I - I (a x) + v x* I' - I' (v x); x* = -(x)^T
+      const Matrix6 inertia = data_.oMi[b + 1].act(model_.inertias[b + 1]).matrix();
+      const Matrix6 cross_v = motion_cross_matrix(v), cross_a = motion_cross_matrix(a);
+      const Matrix6 inertia_1 = -cross_v.transpose() * inertia - inertia * cross_v;
+      const Matrix6 inertia_2 = -cross_a.transpose() * inertia - inertia * cross_a -
+                                cross_v.transpose() * inertia_1 - inertia_1 * cross_v;
+      const Vector6 a_g = a + gravity_acceleration_;
+      const Vector6 momentum = inertia * v;  // p = I v and its derivatives
+      const Vector6 momentum_1 = inertia_1 * v + inertia * a;
+      const Vector6 momentum_2 = inertia_2 * v + 2.0 * (inertia_1 * a) + inertia * j;
+      subtree[0] += inertia * a_g + force_cross(v, momentum);
+      subtree[1] += inertia_1 * a_g + inertia * j + force_cross(a, momentum) + force_cross(v, momentum_1);
+      subtree[2] += inertia_2 * a_g + 2.0 * (inertia_1 * j) + inertia * s + force_cross(j, momentum) +
+                    2.0 * force_cross(a, momentum_1) + force_cross(v, momentum_2);
+      const Vector6 &s0 = axis_[4 * b], &s1 = axis_[4 * b + 1], &s2 = axis_[4 * b + 2];
+      out[b] = s0.dot(subtree[0]);
+      out[n + b] = s1.dot(subtree[0]) + s0.dot(subtree[1]);
+      out[2 * n + b] = s2.dot(subtree[0]) + 2.0 * s1.dot(subtree[1]) + s0.dot(subtree[2]);
+    }
+  }
+
+  size_t n_;
+  Model model_;
+  Data data_;
+  Vector6 gravity_acceleration_;
+  std::vector<Vector6, Eigen::aligned_allocator<Vector6>> axis_, velocity_, acceleration_, jerk_, snap_;
+};
+
 }  // namespace
 
 NB_MODULE(fjrc_kernel, m) {
-  m.doc() = "The flexible-joint plant's RK4 period as one compiled call (fjrc_sim.plant)";
+  m.doc() =
+      "The flexible-joint plant's RK4 period (fjrc_sim.plant) and h_d with its exact time derivatives "
+      "(fjrc_controller.desired_torque), compiled";
   nb::class_<FlexibleJointStep>(m, "FlexibleJointStep")
       .def(nb::init<const std::vector<std::string> &, const std::vector<int> &, Input<nb::shape<-1, 4, 4>>,
                     Input<nb::shape<-1, 3>>, Input<nb::ndim<1>>, Input<nb::shape<-1, 3>>,
@@ -213,4 +375,16 @@ NB_MODULE(fjrc_kernel, m) {
            nb::arg("duration_s"), nb::arg("substeps"),
            "Advance x = [q, v, theta, theta'] in place by duration_s with substeps RK4 steps, tau held.")
       .def("aba", &FlexibleJointStep::aba, nb::arg("q"), nb::arg("v"), nb::arg("tau"));
+  nb::class_<DesiredTorque>(m, "DesiredTorque")
+      .def(nb::init<const std::vector<std::string> &, const std::vector<int> &, Input<nb::shape<-1, 4, 4>>,
+                    Input<nb::shape<-1, 3>>, Input<nb::ndim<1>>, Input<nb::shape<-1, 3>>,
+                    Input<nb::shape<-1, 3, 3>>, Input<nb::shape<6>>>(),
+           nb::arg("joint_types"), nb::arg("parents"), nb::arg("placements"), nb::arg("axes"),
+           nb::arg("masses_kg"), nb::arg("levers_m"), nb::arg("rotational_inertias_kg_m2"),
+           nb::arg("gravity_m_s2"))
+      .def_prop_ro("joints", &DesiredTorque::joints)
+      .def("evaluate_batch", &DesiredTorque::evaluate_batch, nb::arg("q"), nb::arg("qd"), nb::arg("qdd"),
+           nb::arg("q3"), nb::arg("q4"),
+           "h_d, h_d', h_d'' as a (samples, 3, joints) array at samples of q_d to its 4th derivative "
+           "(each (samples, joints), rad and rad/s^k).");
 }

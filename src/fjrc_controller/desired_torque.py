@@ -24,7 +24,7 @@ The exact evaluation costs 0.15-0.4 ms per sample here (numpy-bound, load-depend
 1 kHz tick can spare. h_d depends on the reference only, so :class:`DesiredTorqueTable` computes
 it once per reference on the control grid (batched: ~0.05 ms per sample) and reads it back in a
 few microseconds: exact at the grid nodes, quintic Hermite interpolation (matching h, h', h'' at
-both nodes) in between.
+both nodes) in between. The table is filled ahead of its use, a few nodes per control period.
 """
 
 from __future__ import annotations
@@ -32,11 +32,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import fjrc_kernel
 import numpy as np
 import pinocchio as pin
 
 from fjrc_controller.reference import ReferenceSample, SplineReference
-from fjrc_sim.robot import FlexibleJointRobot
+from fjrc_sim.robot import FlexibleJointRobot, model_arrays
 
 
 def _levi_civita() -> np.ndarray:
@@ -85,14 +86,22 @@ class DesiredTorque:
     h_ddot: np.ndarray
 
 
+# How DesiredTorqueModel evaluates: the recursion compiled (fjrc_kernel.DesiredTorque), or its
+# numpy form below, the reference the compiled one is tested against
+IMPLEMENTATIONS = ("compiled", "numpy")
+
+
 class DesiredTorqueModel:
     """Exact h_d and its first two time derivatives on one (nominal) model.
 
-    Keeps its own Pinocchio ``data``. Costs about 0.15-0.2 ms per sample on this project's
-    machines (numpy-bound); ``evaluate_batch`` amortises that over many samples.
+    ``compiled`` (the default) runs the recursion below in ``fjrc_kernel``; ``numpy`` runs it as
+    written here, with its own Pinocchio ``data``: about 0.2 ms for one sample, 45-85 us per sample
+    in batches (``evaluate_batch``), numpy-bound.
     """
 
-    def __init__(self, robot: FlexibleJointRobot) -> None:
+    def __init__(self, robot: FlexibleJointRobot, implementation: str = "compiled") -> None:
+        if implementation not in IMPLEMENTATIONS:
+            raise ValueError(f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, got {implementation!r}")
         model = robot.model
         n = model.nv
         if model.nq != n or list(model.parents)[1:] != list(range(n)):
@@ -110,6 +119,12 @@ class DesiredTorqueModel:
         self._gravity_acceleration = -model.gravity.vector.copy()  # a_0 = -g, spatial (linear first)
         self._lower = np.tril(np.ones((n, n)))  # sums over the bodies up to b (the chain)
         self._upper = self._lower.T.copy()  # sums over the bodies from i outwards (the subtree)
+        self.implementation = implementation
+        self._compiled = fjrc_kernel.DesiredTorque(**model_arrays(model)) if implementation == "compiled" else None
+
+    @property
+    def joint_count(self) -> int:
+        return self._n
 
     def evaluate(self, ref: ReferenceSample) -> DesiredTorque:
         """h_d, h_d', h_d'' at one reference sample."""
@@ -120,6 +135,10 @@ class DesiredTorqueModel:
         self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, q3: np.ndarray, q4: np.ndarray
     ) -> DesiredTorque:
         """Same for T samples: each argument (T, 6) = q_d ... q_d'''' (rad, rad/s^k)."""
+        if self._compiled is not None:
+            # the kernel reads the arrays in place: each must be float64 and C-contiguous
+            nodes = self._compiled.evaluate_batch(*(np.ascontiguousarray(x, dtype=float) for x in (q, qd, qdd, q3, q4)))
+            return DesiredTorque(nodes[:, 0], nodes[:, 1], nodes[:, 2])
         model, data, n = self._model, self._data, self._n
         samples = q.shape[0]
         axes = np.empty((4, samples, n, 6))  # S, S', S'', S''' per sample and body
@@ -220,35 +239,69 @@ class DesiredTorqueTable:
     quintic that matches h, h', h'' at both (exact at the nodes; in between its h'' error is of
     order step^4 h^(6)); outside it returns the held reference's values, as ``SplineReference.sample``
     holds the reference still there.
+
+    A new table holds only those two boundary values: its nodes are computed in time order by
+    ``extend`` (a few per control period, after the command is out: ``Supervisor.work_ahead``)
+    or all at once by ``build``. Built in one go inside the trajectory callback, the 9.3 s path's
+    9,300 nodes took the controller 0.44-0.6 s, during which it answered no state: 590 periods
+    without a command in a realtime run. ``at`` computes, there and then, any node it needs that
+    ``extend`` has not reached yet (counted in ``nodes_on_demand``), so a table read early is
+    never wrong, only slow. Each node's numbers do not depend on how the nodes were grouped.
     """
 
-    def __init__(
-        self, model: DesiredTorqueModel, reference: SplineReference, step_s: float, chunk: int = 500
-    ) -> None:
+    def __init__(self, model: DesiredTorqueModel, reference: SplineReference, step_s: float) -> None:
         if step_s <= 0.0:
             raise ValueError(f"step must be > 0 s, got {step_s}")
         self.duration_s = reference.duration_s
         self.step_s = step_s
+        self._model = model
+        self._reference = reference
         intervals = max(1, math.ceil(self.duration_s / step_s - 1e-9))
-        times = np.minimum(np.arange(intervals + 1) * step_s, self.duration_s)
-        nodes = []
-        for start in range(0, times.size, chunk):
-            sample = reference.sample_inside(times[start : start + chunk])
-            batch = model.evaluate_batch(sample.q, sample.qd, sample.qdd, sample.q3, sample.q4)
-            nodes.append(np.stack((batch.h, batch.h_dot, batch.h_ddot), axis=1))
-        nodes = np.concatenate(nodes)  # (nodes, 3, 6): h, h', h''
-        widths = np.diff(times)
-        scale = np.stack((np.ones_like(widths), widths, widths**2), axis=1)[
-            :, :, None
-        ]  # time -> u derivatives
-        ends = np.concatenate((nodes[:-1] * scale, nodes[1:] * scale), axis=1)  # (intervals, 6, joints)
-        self._coefficients = _HERMITE @ ends  # (intervals, 6 powers of u, joints)
+        self._times = np.minimum(np.arange(intervals + 1) * step_s, self.duration_s)
+        self._nodes = np.empty((intervals + 1, 3, model.joint_count))  # h, h', h'' per node
+        self._coefficients = np.empty((intervals, 6, model.joint_count))  # per interval: powers of u, joints
+        self._nodes_done = 0
+        self.nodes_on_demand = 0
         # Python floats: numpy scalars make each of the ~30 scalar operations of at() slower
-        self._starts = times[:-1].tolist()
-        self._widths = widths.tolist()
-        self._last_interval = len(self._starts) - 1
+        self._starts = self._times[:-1].tolist()
+        self._widths = np.diff(self._times).tolist()
+        self._last_interval = intervals - 1
+        self._intervals_done = 0  # intervals [0, this) have their coefficients
         self._before = model.evaluate(reference.sample(-1.0))
         self._after = model.evaluate(reference.sample(self.duration_s + 1.0))
+
+    @property
+    def nodes_pending(self) -> int:
+        return self._times.size - self._nodes_done
+
+    @property
+    def complete(self) -> bool:
+        return self.nodes_pending == 0
+
+    def extend(self, count: int) -> None:
+        """Compute the next ``count`` nodes (fewer at the end) and the intervals they close."""
+        start = self._nodes_done
+        stop = min(start + count, self._times.size)
+        if stop <= start:
+            return
+        sample = self._reference.sample_inside(self._times[start:stop])
+        batch = self._model.evaluate_batch(sample.q, sample.qd, sample.qdd, sample.q3, sample.q4)
+        self._nodes[start:stop] = np.stack((batch.h, batch.h_dot, batch.h_ddot), axis=1)
+        self._nodes_done = stop
+        first, last = max(start - 1, 0), stop - 1  # intervals [first, last) now have both nodes
+        if last <= first:
+            return
+        widths = np.diff(self._times[first : last + 1])
+        scale = np.stack((np.ones_like(widths), widths, widths**2), axis=1)[:, :, None]  # time -> u derivatives
+        ends = np.concatenate((self._nodes[first:last] * scale, self._nodes[first + 1 : last + 1] * scale), axis=1)
+        self._coefficients[first:last] = _HERMITE @ ends
+        self._intervals_done = last
+
+    def build(self, chunk: int = 500) -> DesiredTorqueTable:
+        """Compute every node not computed yet (in batches of ``chunk``, numpy's best size); self."""
+        while not self.complete:
+            self.extend(chunk)
+        return self
 
     def at(self, t: float) -> DesiredTorque:
         """h_d, h_d', h_d'' at reference time ``t`` (s)."""
@@ -257,6 +310,10 @@ class DesiredTorqueTable:
         if t >= self.duration_s:
             return self._after
         k = min(int(t / self.step_s), self._last_interval)
+        if k >= self._intervals_done:
+            missing = k + 2 - self._nodes_done
+            self.nodes_on_demand += missing
+            self.extend(missing)
         w = self._widths[k]
         u = (t - self._starts[k]) / w
         u2, u3 = u * u, u * u * u

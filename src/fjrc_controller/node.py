@@ -198,6 +198,7 @@ class ControllerNode(Node):
         if not self._ready_sent:
             self._ready_pub.publish(Bool(data=True))
             self._ready_sent = True
+        self.supervisor.work_ahead()
 
     def _started(self) -> bool:
         """Whether start-up is over (module docstring); once it is, it stays over."""
@@ -223,6 +224,8 @@ class ControllerNode(Node):
             "duplicate_states": self.duplicate_states,
             "states_while_starting": self.states_while_starting,
             "restarts": self.supervisor.restarts,
+            "desired_torque_nodes_pending": self.supervisor.desired_torque_nodes_pending,
+            "desired_torque_nodes_on_demand": self.supervisor.desired_torque_nodes_on_demand,
             **self.rejected,
         }
         level = WARN if self.rejected else OK

@@ -56,6 +56,11 @@ from fjrc_sim.robot import FlexibleJointRobot
 DEFAULT_MAX_START_ERROR_RAD = 0.02
 
 
+# h_d table nodes computed per tick, one read per tick: 16 cost ~0.1 ms here (compiled, reference
+# sampling included), and the 9.3 s path's table is full after 0.58 s, ahead of every read
+DESIRED_TORQUE_NODES_PER_TICK = 16
+
+
 class Mode(str, Enum):
     TRACKING = "tracking"
     HOLD_NO_REFERENCE = "hold_no_reference"
@@ -109,7 +114,8 @@ class Supervisor:
         self._nominal = nominal
         self._reference: SplineReference | None = None
         # h_d, h_d', h_d'' of the whole reference, computed once per reference on the control-period
-        # grid (exact there, where the ticks fall): the exact per-tick evaluation costs ~4x the budget
+        # grid (exact there, where the ticks fall): the exact per-tick evaluation costs ~4x the budget.
+        # The table fills during the ticks (work_ahead), never in the callback that sets the reference
         self._desired_model = DesiredTorqueModel(nominal) if getattr(law, "uses_desired_torque", False) else None
         self._desired_table: DesiredTorqueTable | None = None
         self._reference_start_s = 0.0
@@ -149,6 +155,23 @@ class Supervisor:
         self._tracking_lost = False
         self.law.reset()
         return None
+
+    def work_ahead(self) -> None:
+        """Prepare what later ticks will need (the next nodes of a new reference's h_d table);
+        the node calls it once per tick, after the command is out."""
+        table = self._desired_table
+        if table is not None and not table.complete:
+            table.extend(DESIRED_TORQUE_NODES_PER_TICK)
+
+    @property
+    def desired_torque_nodes_pending(self) -> int:
+        """h_d table nodes of the current reference not computed yet."""
+        return 0 if self._desired_table is None else self._desired_table.nodes_pending
+
+    @property
+    def desired_torque_nodes_on_demand(self) -> int:
+        """h_d table nodes a tick had to compute itself because work_ahead had not reached them."""
+        return 0 if self._desired_table is None else self._desired_table.nodes_on_demand
 
     def reference_time(self, t: float) -> float:
         return t - self._reference_start_s

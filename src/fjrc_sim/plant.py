@@ -58,7 +58,7 @@ import fjrc_kernel
 import numpy as np
 import pinocchio as pin
 
-from fjrc_sim.robot import FlexibleJointRobot
+from fjrc_sim.robot import FlexibleJointRobot, model_arrays
 
 # RK4 stage offsets and weights (Butcher tableau of the classic method).
 _STAGE_OFFSETS = (0.0, 0.5, 0.5, 1.0)
@@ -265,24 +265,10 @@ class FlexibleJointPlant:
 
 
 def compiled_step(robot: FlexibleJointRobot) -> fjrc_kernel.FlexibleJointStep:
-    """The compiled period of ``robot``: its Pinocchio model handed over as plain arrays (per
-    joint its type, parent, placement, axis and body inertia; gravity) with K, D and 1 / J."""
-    model = robot.model
-    joints = range(1, model.njoints)
-    axes = []
-    for i in joints:
-        joint = model.joints[i].extract()
-        axes.append(joint.axis if joint.shortname() == "JointModelRevoluteUnaligned" else np.zeros(3))
-    inertias = [model.inertias[i] for i in joints]
+    """The compiled period of ``robot``: its Pinocchio model as plain arrays
+    (``fjrc_sim.robot.model_arrays``) with K, D and 1 / J."""
     return fjrc_kernel.FlexibleJointStep(
-        joint_types=[model.joints[i].shortname() for i in joints],
-        parents=[model.parents[i] for i in joints],
-        placements=np.array([model.jointPlacements[i].homogeneous for i in joints]),
-        axes=np.array(axes),
-        masses_kg=np.array([inertia.mass for inertia in inertias]),
-        levers_m=np.array([inertia.lever for inertia in inertias]),
-        rotational_inertias_kg_m2=np.array([inertia.inertia for inertia in inertias]),
-        gravity_m_s2=model.gravity.vector,
+        **model_arrays(robot.model),
         stiffness_nm_per_rad=robot.stiffness_nm_per_rad,
         motor_damping_nm_s_per_rad=robot.motor_damping_nm_s_per_rad,
         inverse_inertia_per_kg_m2=1.0 / robot.reflected_inertia_kg_m2,

@@ -221,3 +221,24 @@ class FlexibleJointRobot:
 
     def tool_position(self, q: np.ndarray) -> np.ndarray:
         return self.tool_placement(q).translation.copy()
+
+
+def model_arrays(model: pin.Model) -> dict[str, Any]:
+    """A Pinocchio model of revolute joints as the plain arrays ``fjrc_kernel`` rebuilds it from:
+    per joint its type, parent, placement, axis (unaligned joints) and body inertia; gravity."""
+    joints = range(1, model.njoints)
+    axes = []
+    for i in joints:
+        joint = model.joints[i].extract()
+        axes.append(joint.axis if joint.shortname() == "JointModelRevoluteUnaligned" else np.zeros(3))
+    inertias = [model.inertias[i] for i in joints]
+    return {
+        "joint_types": [model.joints[i].shortname() for i in joints],
+        "parents": [model.parents[i] for i in joints],
+        "placements": np.array([model.jointPlacements[i].homogeneous for i in joints]),
+        "axes": np.array(axes),
+        "masses_kg": np.array([inertia.mass for inertia in inertias]),
+        "levers_m": np.array([inertia.lever for inertia in inertias]),
+        "rotational_inertias_kg_m2": np.array([inertia.inertia for inertia in inertias]),
+        "gravity_m_s2": model.gravity.vector,
+    }

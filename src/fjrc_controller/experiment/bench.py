@@ -442,7 +442,7 @@ def bench_laws(sizes: Sizes, lockstep_law: str) -> dict[str, Any]:
         v = sample.qd + rng.normal(0.0, 2e-3, 6)
         theta = q + nominal.gravity(q) / nominal.stiffness_nm_per_rad
         states.append((q, v, theta, v.copy()))
-    table = DesiredTorqueTable(DesiredTorqueModel(nominal), reference, PERIOD_S)
+    table = DesiredTorqueTable(DesiredTorqueModel(nominal), reference, PERIOD_S).build()
 
     numpy_dynamics = NumpyDynamics(nominal)
     result: dict[str, Any] = {
