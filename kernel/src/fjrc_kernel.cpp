@@ -1,17 +1,17 @@
 // Two compiled calls of fjrc's 1 kHz loop.
 //
-// FlexibleJointStep: one control period of the flexible-joint plant of equations (1)-(2): RK4
+// FlexibleJointStep: one control period of the flexible-joint plant of equations (1)-(2), RK4
 // sub-steps on Pinocchio's ABA, as src/fjrc_sim/plant.py writes them (FlexibleJointPlant.derivative):
 //
 //   q' = v,  v' = aba(q, v, h),  theta'' = (tau - D theta' - h) / J,  h = K (theta - q).
 //
-// DesiredTorque: h_d = RNEA(q_d, q_d', q_d'') and its exact h_d', h_d'' along a reference, the
+// DesiredTorque: h_d = RNEA(q_d, q_d', q_d'') and its exact h_d', h_d'' along a reference, by the
 // recursion of src/fjrc_controller/desired_torque.py (DesiredTorqueModel.evaluate_batch, whose
-// docstring derives it) for a batch of samples: a few microseconds a sample against 45-210 us
-// for the numpy form, which pays ~60 numpy calls per batch.
+// docstring derives it), for a batch of samples: 4-7 us a sample here, against 45-85 us in
+// batches and 0.2 ms alone for the numpy form (about 60 numpy calls per batch).
 //
 // Pinocchio is used header-only: the model is rebuilt here from the arrays Python reads off
-// its pinocchio.Model (fjrc_sim.plant.compiled_step), so nothing links libpinocchio. ABA runs in
+// its pinocchio.Model (fjrc_sim.robot.model_arrays), so nothing links libpinocchio. ABA runs in
 // Pinocchio's WORLD convention: about 35 % faster here than the LOCAL one pinocchio.aba uses,
 // equal to it to about 2e-13 relative (rounding only; tests/test_kernel.py).
 #include <cmath>
@@ -89,7 +89,7 @@ void check_vector(const char *name, size_t size, size_t expected, int64_t stride
     throw std::invalid_argument(std::string(name) + " must be contiguous");
 }
 
-// The per-joint arrays Python reads off its pinocchio.Model (fjrc_sim.plant.model_arrays).
+// The per-joint arrays Python reads off its pinocchio.Model (fjrc_sim.robot.model_arrays).
 struct ModelArrays {
   const std::vector<std::string> &joint_types;
   const std::vector<int> &parents;
