@@ -22,6 +22,12 @@ fjrc_controller:
     # the simulator's realtime_thread_priority): the node then sleeps between states. Not for
     # lockstep, where it computes flat out with the simulator and would take a CPU from the rest.
     thread_priority: 0
+    # SCHED_BATCH for the node's threads: woken by a state, they do not preempt the thread running
+    # on their CPU (fjrc_msgs_bridge.node_params.ThreadPlacement). With cpu_affinity: [n] (the
+    # CPUs the threads may use; absent: any, as ros2_control's controller_manager parameter) and
+    # the simulator on the same CPU, a lockstep loop over processes runs in turn on one CPU:
+    # fjrc-run --loop-cpu n sets both for both nodes. A thread_priority replaces the policy.
+    batch_scheduling: false
     watchdog:
       stale_after_periods: 5
       # tracking-error stop (supervisor.py): a joint this far from its reference while tracking

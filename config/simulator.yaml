@@ -44,6 +44,9 @@ fjrc_sim:
     # p99 latency 2.8-5.5 ms into 835-875 Hz, p99 1.25-1.33 ms (with the controller at 50 too). Not in
     # lockstep: that loop computes flat out and would take a CPU from everything else.
     realtime_thread_priority: 50
+    # SCHED_BATCH and cpu_affinity: as in controller.yaml (fjrc-run --loop-cpu sets both); in
+    # realtime mode realtime_thread_priority replaces the batch policy
+    batch_scheduling: false
     hold:
       # motor-side position hold plus gravity through the springs (simulator.py docstring)
       bandwidth_hz: 10.0

@@ -179,6 +179,9 @@ CASES = [
         "missing parameter 'trajectory.timing.peak_speed_m_per_s'",
     ),
     ("fjrc_recorder", "recorder.yaml", "discovery_period_s", [0.1], "'discovery_period_s' must be a number"),
+    ("fjrc_sim", "simulator.yaml", "cpu_affinity", [4096], "'cpu_affinity' must list distinct values of"),
+    ("fjrc_controller", "controller.yaml", "batch_scheduling", "yes", "'batch_scheduling' must be true or false"),
+    ("fjrc_recorder", "recorder.yaml", "cpu_affinity", [0, 0], "'cpu_affinity' must list distinct values of"),
 ]
 
 

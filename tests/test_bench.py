@@ -123,6 +123,7 @@ def test_the_benchmark_runs_its_cores_in_a_tiny_configuration_and_writes_every_k
 def test_the_benchmark_runs_the_loops_in_a_tiny_configuration(tmp_path):
     """Lockstep in-process and over processes, realtime over processes: each gives a number."""
     import json
+    import os
 
     from fjrc_controller.experiment.bench import main
 
@@ -131,8 +132,10 @@ def test_the_benchmark_runs_the_loops_in_a_tiny_configuration(tmp_path):
     assert results["lockstep_rtf"]["in_process"] > 0 and results["lockstep_rtf"]["processes"] > 0
     # the simulator's realtime counters came back through the bag (values depend on the load)
     assert results["realtime_tick_rate_hz"] is not None and results["deadline_miss_ratio"] is not None
-    # and the same under fjrc-run --idle-poll
-    assert results["lockstep_rtf_idle_poll"]["processes"] > 0
+    # the lockstep loop under fjrc-run --loop-cpu, the realtime one under --idle-poll
+    assert results["lockstep_rtf_loop_cpu"]["processes"] > 0
+    status = json.loads((tmp_path / "work" / "lockstep_loop_cpu_processes_0" / "run_status.json").read_text())
+    assert status["loop_cpu"] == max(os.sched_getaffinity(0))
     assert results["realtime_idle_poll"]["tick_rate_hz"] is not None
     status = json.loads((tmp_path / "work" / "realtime_idle_poll" / "run_status.json").read_text())
     assert status["idle_poll"] is True

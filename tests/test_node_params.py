@@ -120,3 +120,64 @@ def test_fifo_scheduling_covers_every_thread_of_the_process_or_says_why_not(monk
 
     monkeypatch.setattr(node_params.os, "sched_setscheduler", refuse)
     assert "refused" in node_params.use_fifo_scheduling(50)
+
+
+PLACEMENT_PROBE = """
+import json, os, threading, time
+from fjrc_msgs_bridge.node_params import ThreadPlacement
+from fjrc_sim.config import ParameterReader
+
+before = threading.Thread(target=time.sleep, args=(5,), daemon=True)
+before.start()
+cpu = max(os.sched_getaffinity(0))
+placement = ThreadPlacement.from_parameters(ParameterReader({"cpu_affinity": [cpu], "batch_scheduling": True}))
+placement.apply()
+after = threading.Thread(target=time.sleep, args=(5,), daemon=True)
+after.start()
+threads = {}
+for task in os.listdir("/proc/self/task"):
+    threads[task] = [sorted(os.sched_getaffinity(int(task))), os.sched_getscheduler(int(task))]
+print(json.dumps({"cpu": cpu, "threads": threads, "batch": os.SCHED_BATCH, "summary": placement.summary()}))
+"""
+
+
+def test_a_thread_placement_covers_every_thread_of_the_process_and_later_ones():
+    """In a child process: pinning the test process itself would slow the rest of the suite."""
+    import json
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, "-c", PLACEMENT_PROBE], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    probe = json.loads(result.stdout)
+    assert len(probe["threads"]) >= 3  # main, one started before, one after
+    for affinity, policy in probe["threads"].values():
+        assert affinity == [probe["cpu"]] and policy == probe["batch"]
+    assert probe["summary"] == f"threads on CPU {probe['cpu']}, SCHED_BATCH"
+
+
+def test_no_placement_parameter_means_no_change(monkeypatch):
+    import fjrc_msgs_bridge.node_params as node_params
+    from fjrc_sim.config import ParameterReader
+
+    placement = node_params.ThreadPlacement.from_parameters(ParameterReader({}))
+    assert placement.cpus is None and not placement.batch and placement.summary() == "threads on any CPU"
+    calls = []
+    monkeypatch.setattr(node_params.os, "sched_setaffinity", lambda *args: calls.append(args))
+    monkeypatch.setattr(node_params.os, "sched_setscheduler", lambda *args: calls.append(args))
+    placement.apply()
+    assert calls == []
+
+
+@pytest.mark.parametrize(
+    "value, match",
+    [([], "non-empty list of integers"), ([0.5], "non-empty list of integers"), ([True], "non-empty list"),
+     ([4096], r"distinct values of \[0"), ([0, 0], "distinct values")],
+)
+def test_a_bad_cpu_affinity_is_refused_by_name(value, match):
+    from fjrc_msgs_bridge.node_params import ThreadPlacement
+    from fjrc_sim.config import ParameterReader
+
+    with pytest.raises(ParameterError, match="'cpu_affinity' must .*" + match):
+        ThreadPlacement.from_parameters(ParameterReader({"cpu_affinity": value}))
+

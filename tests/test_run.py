@@ -140,11 +140,13 @@ def test_select_cuts_by_topic_and_time(in_process_run):
 
 @pytest.mark.slow
 def test_fjrc_run_as_processes_end_to_end(tmp_path):
+    """With --loop-cpu (the run over processes without it: tests/test_faults.py)."""
     out = tmp_path / "out"
+    loop_cpu = max(os.sched_getaffinity(0))
     env = dict(os.environ)
     result = subprocess.run(
         [str(Path(sys.executable).with_name("fjrc-run")), "--scenario", str(short_scenario(tmp_path, "stiffness_minus_30")),
-         "--law", "ct_hinf", "--out", str(out)],
+         "--law", "ct_hinf", "--out", str(out), "--loop-cpu", str(loop_cpu)],
         capture_output=True, text=True, timeout=600, env=env,
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
@@ -155,4 +157,26 @@ def test_fjrc_run_as_processes_end_to_end(tmp_path):
         assert (out / "logs" / f"{node}.log").stat().st_size > 0
     status = json.loads((out / "run_status.json").read_text())
     assert status["exit_codes"] == {"fjrc_sim": 0, "fjrc_controller": 0, "fjrc_trajectory": 0, "fjrc_recorder": 0}
+    assert status["loop_cpu"] == loop_cpu
+    for node in ("fjrc_sim", "fjrc_controller"):
+        assert f"threads on CPU {loop_cpu}, SCHED_BATCH" in (out / "logs" / f"{node}.log").read_text()
+    others = ", ".join(str(cpu) for cpu in sorted(os.sched_getaffinity(0)) if cpu != loop_cpu)
+    if others:
+        assert f"threads on CPU {others}" in (out / "logs" / "fjrc_recorder.log").read_text()
     assert np.isfinite(metrics["l2_gain_ratio"])
+
+
+def test_loop_cpu_puts_the_loop_on_one_cpu_and_the_recorder_on_the_others(monkeypatch):
+    from fjrc_controller.experiment import run
+    from fjrc_sim.config import ParameterError
+
+    monkeypatch.setattr(run.os, "sched_getaffinity", lambda pid: {0, 1, 3})
+    assert run.loop_cpu_parameters(3) == {
+        "fjrc_sim": {"cpu_affinity": [3], "batch_scheduling": True},
+        "fjrc_controller": {"cpu_affinity": [3], "batch_scheduling": True},
+        "fjrc_recorder": {"cpu_affinity": [0, 1]},
+    }
+    with pytest.raises(ParameterError, match=r"--loop-cpu 2: this process may use CPUs \[0, 1, 3\] only"):
+        run.loop_cpu_parameters(2)
+    monkeypatch.setattr(run.os, "sched_getaffinity", lambda pid: {0})
+    assert run.loop_cpu_parameters(0)["fjrc_recorder"] == {}

@@ -45,7 +45,13 @@ from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.internals import InternalsEncoder
 from fjrc_msgs_bridge.joint_state import JointSample, JointStateDecoder
 from fjrc_msgs_bridge.limits import JointLimits, StateBounds
-from fjrc_msgs_bridge.node_params import LogThrottle, node_parameters, run_node, use_fifo_scheduling
+from fjrc_msgs_bridge.node_params import (
+    LogThrottle,
+    ThreadPlacement,
+    node_parameters,
+    run_node,
+    use_fifo_scheduling,
+)
 from fjrc_msgs_bridge.trajectory import reference_from_msg
 from fjrc_sim.config import ParameterReader
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
@@ -81,6 +87,7 @@ class ControllerNode(Node):
         diagnostics_period_s = read.number("diagnostics_period_s", positive=True)
         startup_wait_s = read.number("startup_wait_s", non_negative=True)
         thread_priority = read.integer("thread_priority", minimum=0, maximum=99)
+        placement = ThreadPlacement.from_parameters(read)
         read.reject_unknown(["robot.", "lmi."])
 
         self._names = description.joint_names
@@ -116,6 +123,9 @@ class ControllerNode(Node):
             JointTrajectory, "/effort_controller/joint_trajectory", self._on_trajectory, LATCHED
         )
         self.create_timer(diagnostics_period_s, self.publish_diagnostics)
+        placement.apply()
+        if placement.cpus is not None or placement.batch:
+            self.get_logger().info(placement.summary())
         if thread_priority:
             refused = use_fifo_scheduling(thread_priority)
             if refused:

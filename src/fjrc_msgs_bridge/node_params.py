@@ -8,7 +8,8 @@ same validating constructors the cores use offline; a bad or unknown key stops t
 before it creates any publisher, with the key named.
 
 Also here: the DDS domain a test session or a tool (``fjrc-run``, ``fjrc-bench``) runs on when
-the user set none (:func:`use_isolated_domain`).
+the user set none (:func:`use_isolated_domain`), and where a node's threads run
+(:class:`ThreadPlacement`, :func:`use_fifo_scheduling`).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import tempfile
 import time
 import weakref
 from collections.abc import Callable, MutableMapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
@@ -34,7 +36,7 @@ from rclpy.node import Node
 from rclpy.subscription import Subscription
 from rclpy.task import Future
 
-from fjrc_sim.config import ParameterError, config_dir
+from fjrc_sim.config import THREAD_PLACEMENT_KEYS, ParameterError, ParameterReader, config_dir
 
 
 class NodeStop(Exception):
@@ -171,6 +173,46 @@ class LogThrottle:
             return False
         self._next_s[key] = now_s + period_s
         return True
+
+
+@dataclass(frozen=True)
+class ThreadPlacement:
+    """Where and how the threads of a node's process are scheduled: every thread there now (the
+    executor's and the DDS threads); threads started later inherit it. Neither needs a privilege.
+
+    ``cpu_affinity`` (absent: any CPU), as ros2_control's controller manager parameter of that
+    name: the CPUs the threads may run on. ``batch_scheduling``: SCHED_BATCH, under which a thread
+    woken by a message does not preempt the one running on its CPU. A lockstep loop is serial:
+    with the simulator and the controller on one CPU under it (``fjrc-run --loop-cpu``) each runs
+    until it waits for the other, on caches the other just filled, with no wake-up sent between
+    CPUs, and the recorder's work stays on the other CPUs. A SCHED_FIFO priority set after it
+    (realtime runs) replaces the batch policy.
+    """
+
+    cpus: tuple[int, ...] | None
+    batch: bool
+
+    @classmethod
+    def from_parameters(cls, read: ParameterReader) -> ThreadPlacement:
+        affinity, batch = THREAD_PLACEMENT_KEYS
+        cpus = None
+        if read.has(affinity):
+            cpus = tuple(read.integer_list(affinity, choices=os.sched_getaffinity(0)))
+        return cls(cpus, read.boolean(batch, default=False))
+
+    def apply(self) -> None:
+        for task in os.listdir("/proc/self/task"):
+            try:
+                if self.cpus is not None:
+                    os.sched_setaffinity(int(task), self.cpus)
+                if self.batch:
+                    os.sched_setscheduler(int(task), os.SCHED_BATCH, os.sched_param(0))
+            except ProcessLookupError:  # a thread that ended since the listing
+                continue
+
+    def summary(self) -> str:
+        where = "any CPU" if self.cpus is None else "CPU " + ", ".join(map(str, self.cpus))
+        return f"threads on {where}" + (", SCHED_BATCH" if self.batch else "")
 
 
 def use_fifo_scheduling(priority: int) -> str | None:

@@ -63,6 +63,11 @@ def load_parameter_files(paths: Iterable[str | os.PathLike], node_name: str) -> 
     return params
 
 
+# Where a node's threads run (fjrc_msgs_bridge.node_params.ThreadPlacement): read by the nodes
+# themselves, so the simulator's core configuration lets them pass
+THREAD_PLACEMENT_KEYS = ("cpu_affinity", "batch_scheduling")
+
+
 class ParameterReader:
     """Typed, checked access to a flat parameter mapping; remembers what was read.
 
@@ -167,6 +172,23 @@ class ParameterReader:
         value = self._get(name, None if default is None else list(default))
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
             raise ParameterError(f"{self._source}: '{name}' must be a list of strings, got {value!r}")
+        return list(value)
+
+    def integer_list(self, name: str, choices: Iterable[int]) -> list[int]:
+        """A non-empty list of distinct integers, each one of ``choices``."""
+        value = self._get(name, None)
+        allowed = sorted(set(choices))
+        if (
+            not isinstance(value, (list, tuple))
+            or not value
+            or any(isinstance(v, bool) or not isinstance(v, int) for v in value)
+        ):
+            raise ParameterError(f"{self._source}: '{name}' must be a non-empty list of integers, got {value!r}")
+        outside = sorted(set(value) - set(allowed))
+        if outside or len(set(value)) != len(value):
+            raise ParameterError(
+                f"{self._source}: '{name}' must list distinct values of {allowed}, got {list(value)!r}"
+            )
         return list(value)
 
     def reject_unknown(self, allowed_prefixes: Iterable[str] = ()) -> None:

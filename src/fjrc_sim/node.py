@@ -62,10 +62,11 @@ from fjrc_msgs_bridge.node_params import (
     default_parameter_files,
     node_parameters,
     run_node,
+    ThreadPlacement,
     use_fifo_scheduling,
 )
 from fjrc_msgs_bridge.serialized import ClockLayout, JointStateLayout
-from fjrc_sim.config import ParameterError, load_parameter_files
+from fjrc_sim.config import ParameterError, ParameterReader, load_parameter_files
 from fjrc_sim.modes import elastic_modes, format_modes
 from fjrc_sim.robot import N_JOINTS, RobotDescription
 from fjrc_sim.simulator import (
@@ -175,17 +176,21 @@ class RealtimeLoopStats:
         }
 
 
-def read_node_configuration(params: Mapping[str, Any]) -> tuple[SimulatorConfig, RobotDescription]:
-    """As :func:`fjrc_sim.simulator.read_configuration`, and the simulator keeps wall time."""
+def read_node_configuration(
+    params: Mapping[str, Any],
+) -> tuple[SimulatorConfig, RobotDescription, ThreadPlacement]:
+    """As :func:`fjrc_sim.simulator.read_configuration`, the simulator keeps wall time, and
+    where the node's threads run."""
     if params.get("use_sim_time", False) is not False:
         raise ParameterError(f"{NODE_NAME}: 'use_sim_time' must be false: the simulator publishes /clock")
-    return read_configuration(params)
+    config, description = read_configuration(params)
+    return config, description, ThreadPlacement.from_parameters(ParameterReader(params, NODE_NAME))
 
 
 class SimulatorNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True, **kwargs)
-        self.config, description = read_node_configuration(node_parameters(self))
+        self.config, description, placement = read_node_configuration(node_parameters(self))
         self.sim = Simulator(self.config, description)
         self.rejected: Counter[str] = Counter()
         self._log = LogThrottle()
@@ -219,6 +224,9 @@ class SimulatorNode(Node):
         self.republished_states = 0
         self.stale_commands = 0
         self.realtime_stats: RealtimeLoopStats | None = None
+        placement.apply()
+        if placement.cpus is not None or placement.batch:
+            self.get_logger().info(placement.summary())
         if self.config.mode == "realtime":
             self.realtime_stats = RealtimeLoopStats(self.config.control_period_ns)
             if self.config.realtime_thread_priority:
@@ -346,7 +354,7 @@ def print_modes(argv: Sequence[str]) -> int:
     ours, ros_args = parser.parse_known_args(argv)
     files = [ros_args[i + 1] for i, arg in enumerate(ros_args[:-1]) if arg == "--params-file"]
     try:
-        config, description = read_node_configuration(
+        config, description, _ = read_node_configuration(
             load_parameter_files(files or default_parameter_files(PARAMETER_FILES), NODE_NAME)
         )
         q = config.initial_q_rad

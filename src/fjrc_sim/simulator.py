@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from fjrc_sim.config import ParameterError, ParameterReader, config_dir, load_parameter_files
+from fjrc_sim.config import THREAD_PLACEMENT_KEYS, ParameterError, ParameterReader, config_dir, load_parameter_files
 from fjrc_sim.modes import (
     RK4_ACCURATE_OMEGA_H,
     highest_angular_frequency,
@@ -148,7 +148,7 @@ def read_configuration(params: Mapping[str, Any]) -> tuple[SimulatorConfig, Robo
     read = ParameterReader(params, NODE_NAME)
     description = RobotDescription.from_parameters(read)
     config = SimulatorConfig.from_parameters(read)
-    read.reject_unknown()
+    read.reject_unknown(THREAD_PLACEMENT_KEYS)
     return config, description
 
 

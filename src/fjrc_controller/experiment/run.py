@@ -83,7 +83,20 @@ def planned_reference(scenario: Scenario):
     return plan_from_files(robot, files), start_delay_s
 
 
-def plan_run(scenario_name: str, law: str | None, out_dir: Path, duration_s: float | None) -> RunPlan:
+def loop_cpu_parameters(cpu: int) -> dict[str, dict]:
+    """``--loop-cpu``: the simulator and the controller on ``cpu`` under SCHED_BATCH, the recorder
+    on the other CPUs (``ThreadPlacement``): per node, its run parameters."""
+    available = sorted(os.sched_getaffinity(0))
+    if cpu not in available:
+        raise ParameterError(f"--loop-cpu {cpu}: this process may use CPUs {available} only")
+    others = [c for c in available if c != cpu]
+    loop = {node: {"cpu_affinity": [cpu], "batch_scheduling": True} for node in ("fjrc_sim", "fjrc_controller")}
+    return {**loop, "fjrc_recorder": {"cpu_affinity": others} if others else {}}
+
+
+def plan_run(
+    scenario_name: str, law: str | None, out_dir: Path, duration_s: float | None, loop_cpu: int | None = None
+) -> RunPlan:
     scenario = Scenario.load(scenario_name)
     law = law or scenario.law
     out_dir = out_dir.resolve()
@@ -94,21 +107,20 @@ def plan_run(scenario_name: str, law: str | None, out_dir: Path, duration_s: flo
     if duration_s is None:
         duration_s = start_delay_s + planned.duration_s + SETTLE_AFTER_REFERENCE_S
     run_file = out_dir / "run_parameters.yaml"
+    parameters = {
+        "fjrc_recorder": {"bag_path": str(out_dir / "bag")},
+        "fjrc_sim": {
+            "duration_s": float(duration_s),
+            # at rest where the reference starts, springs wound against gravity
+            "initial_q_rad": planned.start_position_rad.tolist(),
+        },
+        "fjrc_controller": {"law": law},
+    }
+    if loop_cpu is not None:
+        for node, placement in loop_cpu_parameters(loop_cpu).items():
+            parameters[node].update(placement)
     run_file.write_text(
-        yaml.safe_dump(
-            {
-                "fjrc_recorder": {"ros__parameters": {"bag_path": str(out_dir / "bag")}},
-                "fjrc_sim": {
-                    "ros__parameters": {
-                        "duration_s": float(duration_s),
-                        # at rest where the reference starts, springs wound against gravity
-                        "initial_q_rad": planned.start_position_rad.tolist(),
-                    }
-                },
-                "fjrc_controller": {"ros__parameters": {"law": law}},
-            },
-            sort_keys=False,
-        )
+        yaml.safe_dump({node: {"ros__parameters": values} for node, values in parameters.items()}, sort_keys=False)
     )
     return RunPlan(scenario, law, out_dir, float(duration_s), run_file)
 
@@ -275,12 +287,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="keep every CPU busy at idle priority while the run lasts, so that none halts between "
         "periods (for realtime runs on a VM: see fjrc_controller/experiment/idle_poll.py)",
     )
+    parser.add_argument(
+        "--loop-cpu",
+        type=int,
+        metavar="CPU",
+        help="simulator and controller on this CPU under SCHED_BATCH, the recorder on the others: "
+        "a lockstep loop over processes then runs in turn on one CPU (config/controller.yaml)",
+    )
     args = parser.parse_args(argv)
+    if args.loop_cpu is not None and args.in_process:
+        parser.error("--loop-cpu places the nodes' processes: not with --in-process")
     try:
         scenario = Scenario.load(args.scenario)
         law = args.law or scenario.law
         out = args.out or Path("runs") / f"{scenario.name}_{law}"
-        plan = plan_run(args.scenario, law, out, args.duration)
+        plan = plan_run(args.scenario, law, out, args.duration, args.loop_cpu)
         if law == "ct_hinf":
             from fjrc_controller.synthesis import default_parameter_files, ensure_certificate
             from fjrc_sim.config import load_parameter_files
@@ -296,7 +317,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     print(
         f"fjrc-run: {plan.scenario.name} with {plan.law}, {plan.duration_s:.2f} s of sim time -> {plan.out_dir} "
-        f"(ROS_DOMAIN_ID {domain}{', idle polling' if args.idle_poll else ''})"
+        f"(ROS_DOMAIN_ID {domain}{', idle polling' if args.idle_poll else ''}"
+        f"{'' if args.loop_cpu is None else f', loop on CPU {args.loop_cpu}'})"
     )
     started = time.monotonic()
     if not args.in_process:
@@ -317,6 +339,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "wall_time_s": wall_s,
         "diverged": codes.get("fjrc_sim", 0) != 0,
         "idle_poll": args.idle_poll,
+        "loop_cpu": args.loop_cpu,
     }
     (plan.out_dir / "run_status.json").write_text(json.dumps(status, indent=2))
     if not args.no_report:

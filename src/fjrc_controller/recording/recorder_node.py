@@ -35,7 +35,7 @@ from rclpy.task import Future
 
 from fjrc_controller.recording.bag_writer import BagWriter, qos_profile_dict
 from fjrc_controller.recording.schema import message_class
-from fjrc_msgs_bridge.node_params import make_executor, node_parameters, with_default_parameter_files
+from fjrc_msgs_bridge.node_params import ThreadPlacement, make_executor, node_parameters, with_default_parameter_files
 from fjrc_sim.config import ParameterError, ParameterReader
 
 # Created by every ROS 2 node; nobody needs it in a run recording.
@@ -52,7 +52,11 @@ class RecorderNode(Node):
         self._only = set(read.string_list("topics", default=[]))
         discovery_period_s = read.number("discovery_period_s", positive=True)
         flush_period_s = read.number("flush_period_s", default=1.0, positive=True)
+        placement = ThreadPlacement.from_parameters(read)
         read.reject_unknown(["robot."])
+        placement.apply()
+        if placement.cpus is not None or placement.batch:
+            self.get_logger().info(placement.summary())
         self.bag = BagWriter(bag_path)
         self._subscribed: dict[str, object] = {}
         self._discover()
