@@ -130,6 +130,7 @@ def test_the_benchmark_runs_the_loops_in_a_tiny_configuration(tmp_path):
     assert main(["--quick", "--json", str(tmp_path / "bench.json"), "--work", str(tmp_path / "work")]) == 0
     results = json.loads((tmp_path / "bench.json").read_text())
     assert results["lockstep_rtf"]["in_process"] > 0 and results["lockstep_rtf"]["processes"] > 0
+    assert results["python_work_ms_alone"] > 0
     # the simulator's realtime counters came back through the bag (values depend on the load)
     assert results["realtime_tick_rate_hz"] is not None and results["deadline_miss_ratio"] is not None
     # the lockstep loop under fjrc-run --loop-cpu, the realtime one under --idle-poll

@@ -51,7 +51,9 @@ The machine:
 - ``python_slowdown_with_other_cpu_busy``: wall time of a fixed pure-Python workload while another
   process spins on the other CPU, over the same alone: 1.1 to 2.0 on this machine within an hour,
   so nodes in separate processes that compute at the same time slow each other down, one reason
-  the loops across processes are slower than in one.
+  the loops across processes are slower than in one. ``python_work_ms_alone``: that workload's
+  time alone, the machine's speed during the run (here it drifted by 1.8x within two hours, and
+  a realtime run's share of late periods with it): compare runs by it.
 
 Idle polling (``fjrc-run --idle-poll``, :mod:`fjrc_controller.experiment.idle_poll`):
 - ``controller_tick_us_median_after_sleep``: the lockstep law's tick, each after a 0.7 ms sleep,
@@ -734,7 +736,9 @@ def bench_machine(sizes: Sizes) -> dict[str, Any]:
     finally:
         busy.kill()
         busy.wait()
-    return {"python_slowdown_with_other_cpu_busy": shared / alone}
+    # the same workload's time alone: this machine's speed at the time of the run (it drifts by up
+    # to 2x within the hour here), for comparing runs of this benchmark
+    return {"python_slowdown_with_other_cpu_busy": shared / alone, "python_work_ms_alone": alone * 1e3}
 
 
 # -- report --------------------------------------------------------------------------------
