@@ -849,7 +849,12 @@ def test_realtime_controller_killed_the_drives_hold_and_a_restart_takes_over_smo
     onset = held[-1] + 1
     # the first state the drives applied a command of the restarted controller to
     restarted_applied = {np.clip(c, -limit, limit).tobytes() for c in restarted}
-    pickup = next(i for i in range(onset, len(effort)) if effort[i].tobytes() in restarted_applied)
+    pickup = next((i for i in range(onset, len(effort)) if effort[i].tobytes() in restarted_applied), None)
+    # seen in 1 of 4 whole-suite runs in session 4 (and in sessions before): the restarted
+    # controller's own log is what tells why (heard no state? no /clock? refused the start?)
+    assert pickup is not None, (
+        f"no command of the restarted controller reached the drives; its log ends:\n{result['restarted_log'][-3000:]}"
+    )
     counters = {}
     for msg in decoded(bag, "/diagnostics", DiagnosticArray):
         counters.update(counters_from_msg(msg))
