@@ -131,13 +131,13 @@ before = threading.Thread(target=time.sleep, args=(5,), daemon=True)
 before.start()
 cpu = max(os.sched_getaffinity(0))
 placement = ThreadPlacement.from_parameters(ParameterReader({"cpu_affinity": [cpu], "batch_scheduling": True}))
-placement.apply()
+applied = placement.apply()
 after = threading.Thread(target=time.sleep, args=(5,), daemon=True)
 after.start()
 threads = {}
 for task in os.listdir("/proc/self/task"):
     threads[task] = [sorted(os.sched_getaffinity(int(task))), os.sched_getscheduler(int(task))]
-print(json.dumps({"cpu": cpu, "threads": threads, "batch": os.SCHED_BATCH, "summary": placement.summary()}))
+print(json.dumps({"cpu": cpu, "threads": threads, "batch": os.SCHED_BATCH, "summary": applied}))
 """
 
 
@@ -165,8 +165,7 @@ def test_no_placement_parameter_means_no_change(monkeypatch):
     calls = []
     monkeypatch.setattr(node_params.os, "sched_setaffinity", lambda *args: calls.append(args))
     monkeypatch.setattr(node_params.os, "sched_setscheduler", lambda *args: calls.append(args))
-    placement.apply()
-    assert calls == []
+    assert placement.apply() is None and calls == []
 
 
 @pytest.mark.parametrize(

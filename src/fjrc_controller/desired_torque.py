@@ -20,11 +20,12 @@ rounding, h'' with finite differences of h' (tests/test_desired_torque.py).
 
 Spatial vectors use Pinocchio's order: motion (linear, angular), force (force, moment).
 
-The exact evaluation costs 0.15-0.4 ms per sample here (numpy-bound, load-dependent), more than a
-1 kHz tick can spare. h_d depends on the reference only, so :class:`DesiredTorqueTable` computes
-it once per reference on the control grid (batched: ~0.05 ms per sample) and reads it back in a
-few microseconds: exact at the grid nodes, quintic Hermite interpolation (matching h, h', h'' at
-both nodes) in between. The table is filled ahead of its use, a few nodes per control period.
+In numpy the exact evaluation costs 0.15-0.4 ms per sample here (load-dependent), more than a
+1 kHz tick can spare; compiled (``fjrc_kernel``, the default) about 9 us alone and 4-7 us per
+sample in batches. h_d depends on the reference only, so :class:`DesiredTorqueTable` computes it
+once per reference on the control grid and reads it back in a few microseconds: exact at the
+grid nodes, quintic Hermite interpolation (matching h, h', h'' at both nodes) in between. The
+table is filled ahead of its use, a few nodes per control period.
 """
 
 from __future__ import annotations

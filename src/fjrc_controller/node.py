@@ -123,9 +123,9 @@ class ControllerNode(Node):
             JointTrajectory, "/effort_controller/joint_trajectory", self._on_trajectory, LATCHED
         )
         self.create_timer(diagnostics_period_s, self.publish_diagnostics)
-        placement.apply()
-        if placement.cpus is not None or placement.batch:
-            self.get_logger().info(placement.summary())
+        placed = placement.apply()
+        if placed:
+            self.get_logger().info(placed)
         if thread_priority:
             refused = use_fifo_scheduling(thread_priority)
             if refused:

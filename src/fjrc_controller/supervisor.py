@@ -114,7 +114,8 @@ class Supervisor:
         self._nominal = nominal
         self._reference: SplineReference | None = None
         # h_d, h_d', h_d'' of the whole reference, computed once per reference on the control-period
-        # grid (exact there, where the ticks fall): the exact per-tick evaluation costs ~4x the budget.
+        # grid (exact there, where the ticks fall): reading it costs less than the exact per-tick
+        # evaluation (ct_hinf 37 against 43 us a tick compiled; in numpy that was 4x the budget).
         # The table fills during the ticks (work_ahead), never in the callback that sets the reference
         self._desired_model = DesiredTorqueModel(nominal) if getattr(law, "uses_desired_torque", False) else None
         self._desired_table: DesiredTorqueTable | None = None
@@ -170,7 +171,8 @@ class Supervisor:
 
     @property
     def desired_torque_nodes_on_demand(self) -> int:
-        """h_d table nodes a tick had to compute itself because work_ahead had not reached them."""
+        """h_d table nodes of the current reference that a tick had to compute itself because
+        work_ahead had not reached them yet."""
         return 0 if self._desired_table is None else self._desired_table.nodes_on_demand
 
     def reference_time(self, t: float) -> float:

@@ -200,7 +200,10 @@ class ThreadPlacement:
             cpus = tuple(read.integer_list(affinity, choices=os.sched_getaffinity(0)))
         return cls(cpus, read.boolean(batch, default=False))
 
-    def apply(self) -> None:
+    def apply(self) -> str | None:
+        """Place every thread of the process; what was done, for the node's log (None: nothing)."""
+        if self.cpus is None and not self.batch:
+            return None
         for task in os.listdir("/proc/self/task"):
             try:
                 if self.cpus is not None:
@@ -209,6 +212,7 @@ class ThreadPlacement:
                     os.sched_setscheduler(int(task), os.SCHED_BATCH, os.sched_param(0))
             except ProcessLookupError:  # a thread that ended since the listing
                 continue
+        return self.summary()
 
     def summary(self) -> str:
         where = "any CPU" if self.cpus is None else "CPU " + ", ".join(map(str, self.cpus))

@@ -224,9 +224,9 @@ class SimulatorNode(Node):
         self.republished_states = 0
         self.stale_commands = 0
         self.realtime_stats: RealtimeLoopStats | None = None
-        placement.apply()
-        if placement.cpus is not None or placement.batch:
-            self.get_logger().info(placement.summary())
+        placed = placement.apply()
+        if placed:
+            self.get_logger().info(placed)
         if self.config.mode == "realtime":
             self.realtime_stats = RealtimeLoopStats(self.config.control_period_ns)
             if self.config.realtime_thread_priority:

@@ -54,9 +54,9 @@ class RecorderNode(Node):
         flush_period_s = read.number("flush_period_s", default=1.0, positive=True)
         placement = ThreadPlacement.from_parameters(read)
         read.reject_unknown(["robot."])
-        placement.apply()
-        if placement.cpus is not None or placement.batch:
-            self.get_logger().info(placement.summary())
+        placed = placement.apply()
+        if placed:
+            self.get_logger().info(placed)
         self.bag = BagWriter(bag_path)
         self._subscribed: dict[str, object] = {}
         self._discover()
