@@ -62,6 +62,18 @@ def test_in_process_run_tracks_the_short_rectangle(in_process_run):
 
 
 @pytest.mark.ros
+def test_the_h_d_table_was_filled_ahead_of_every_tick(in_process_run):
+    """The controller's last diagnostics: the whole table built during the ticks, no node
+    computed by a tick that needed it (which would have cost that tick the batch's time)."""
+    from fjrc_controller.experiment.bench import last_counters
+
+    _, out = in_process_run
+    counters = last_counters(out / "bag", "fjrc_controller")
+    assert counters["desired_torque_nodes_pending"] == 0
+    assert counters["desired_torque_nodes_on_demand"] == 0
+
+
+@pytest.mark.ros
 def test_bag_holds_what_the_nodes_sent_and_opens_in_rosbags(in_process_run):
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
