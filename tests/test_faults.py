@@ -737,13 +737,17 @@ def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> d
         processes["fjrc_controller"].send_signal(signal.SIGKILL)
         processes["fjrc_controller"].wait(timeout=10)
         if mode == "realtime":  # the drives hold the arm
-            # for 3 s before the restart: a controller restarted 0.5 s after the kill received
-            # nothing at all (not even /clock) in both fresh-clone suite runs and 1 of 6 runs of this
-            # file in session 3, never in 7 runs of the test alone or with the other kill tests;
-            # Fast DDS has open reports of a process restarted after a SIGKILL that gets no data
-            # over shared memory (eProsima/Fast-DDS#5053, #5469). Cause not proven.
+            # for 25 s before the restart, longer than Fast DDS's default participant lease (20 s),
+            # after which the other processes have dropped the killed participant. Restarted
+            # sooner, the new controller was cut off from the graph both ways (it logged its start;
+            # none of its messages, not even /rosout, reached the recorder, and it heard no state)
+            # in about 1 of 4 whole-suite runs with a 3 s hold (session 4, twice, once when run
+            # alone) and in 3 of 4 with 0.5 s (session 3): the fewer, the longer the wait. Fast DDS
+            # 2.14 has open reports of a process restarted after a crash that cannot communicate
+            # over shared memory (eProsima/Fast-DDS#5053, #5469), which ROS_AUTOMATIC_DISCOVERY_RANGE
+            # =LOCALHOST keeps on (README, reliability). Cause not proven.
             at_kill = probe.sim_time_ns
-            assert spin_until(executor, lambda: probe.sim_time_ns > at_kill + 3_000_000_000, timeout_s=60.0)
+            assert spin_until(executor, lambda: probe.sim_time_ns > at_kill + 25_000_000_000, timeout_s=90.0)
         else:  # the loop stalls and the simulator re-publishes its state
             repeated = probe.repeated_clock
             assert spin_until(executor, lambda: probe.repeated_clock >= repeated + 3, timeout_s=30.0)
@@ -751,7 +755,10 @@ def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> d
         restart_sim_ns = probe.sim_time_ns
         commands_before = probe.commands
         launch("fjrc_controller", tmp_path / "fjrc_controller_restarted.log")
-        assert spin_until(executor, lambda: probe.commands > commands_before + 500, timeout_s=120.0)
+        assert spin_until(executor, lambda: probe.commands > commands_before + 500, timeout_s=120.0), (
+            "the restarted controller sent no 500 commands; its log:\n"
+            + (tmp_path / "fjrc_controller_restarted.log").read_text(errors="replace")[-3000:]
+        )
         # The recorder discovers the restarted controller's writers in its own time: seen to take
         # seconds under load, and a run stopped before that has none of its commands (598 missing
         # once). Stop only once the recorder's flushed bag holds one: the writers' transient-local
@@ -850,8 +857,6 @@ def test_realtime_controller_killed_the_drives_hold_and_a_restart_takes_over_smo
     # the first state the drives applied a command of the restarted controller to
     restarted_applied = {np.clip(c, -limit, limit).tobytes() for c in restarted}
     pickup = next((i for i in range(onset, len(effort)) if effort[i].tobytes() in restarted_applied), None)
-    # seen in 1 of 4 whole-suite runs in session 4 (and in sessions before): the restarted
-    # controller's own log is what tells why (heard no state? no /clock? refused the start?)
     assert pickup is not None, (
         f"no command of the restarted controller reached the drives; its log ends:\n{result['restarted_log'][-3000:]}"
     )
