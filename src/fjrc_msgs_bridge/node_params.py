@@ -175,6 +175,16 @@ class LogThrottle:
         return True
 
 
+def for_every_thread(set_one: Callable[[int], None]) -> None:
+    """``set_one(thread_id)`` for every thread of this process; a thread that ended since the
+    listing is skipped (any other error is the caller's)."""
+    for task in os.listdir("/proc/self/task"):
+        try:
+            set_one(int(task))
+        except ProcessLookupError:
+            continue
+
+
 @dataclass(frozen=True)
 class ThreadPlacement:
     """Where and how the threads of a node's process are scheduled: every thread there now (the
@@ -204,14 +214,14 @@ class ThreadPlacement:
         """Place every thread of the process; what was done, for the node's log (None: nothing)."""
         if self.cpus is None and not self.batch:
             return None
-        for task in os.listdir("/proc/self/task"):
-            try:
-                if self.cpus is not None:
-                    os.sched_setaffinity(int(task), self.cpus)
-                if self.batch:
-                    os.sched_setscheduler(int(task), os.SCHED_BATCH, os.sched_param(0))
-            except ProcessLookupError:  # a thread that ended since the listing
-                continue
+
+        def place(thread_id: int) -> None:
+            if self.cpus is not None:
+                os.sched_setaffinity(thread_id, self.cpus)
+            if self.batch:
+                os.sched_setscheduler(thread_id, os.SCHED_BATCH, os.sched_param(0))
+
+        for_every_thread(place)
         return self.summary()
 
     def summary(self) -> str:
@@ -229,8 +239,8 @@ def use_fifo_scheduling(priority: int) -> str | None:
     loop) would take a CPU from everything else on the machine.
     """
     try:
-        for task in os.listdir("/proc/self/task"):
-            os.sched_setscheduler(int(task), os.SCHED_FIFO, os.sched_param(priority))
+        fifo = os.sched_param(priority)
+        for_every_thread(lambda thread_id: os.sched_setscheduler(thread_id, os.SCHED_FIFO, fifo))
     except (OSError, AttributeError) as error:
         return f"SCHED_FIFO priority {priority} refused ({error}); running at normal priority"
     return None
