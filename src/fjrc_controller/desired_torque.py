@@ -102,7 +102,9 @@ class DesiredTorqueModel:
 
     def __init__(self, robot: FlexibleJointRobot, implementation: str = "compiled") -> None:
         if implementation not in IMPLEMENTATIONS:
-            raise ValueError(f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, got {implementation!r}")
+            raise ValueError(
+                f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, got {implementation!r}"
+            )
         model = robot.model
         n = model.nv
         if model.nq != n or list(model.parents)[1:] != list(range(n)):
@@ -121,7 +123,9 @@ class DesiredTorqueModel:
         self._lower = np.tril(np.ones((n, n)))  # sums over the bodies up to b (the chain)
         self._upper = self._lower.T.copy()  # sums over the bodies from i outwards (the subtree)
         self.implementation = implementation
-        self._compiled = fjrc_kernel.DesiredTorque(**model_arrays(model)) if implementation == "compiled" else None
+        self._compiled = None
+        if implementation == "compiled":
+            self._compiled = fjrc_kernel.DesiredTorque(**model_arrays(model))
 
     @property
     def joint_count(self) -> int:
@@ -138,7 +142,8 @@ class DesiredTorqueModel:
         """Same for T samples: each argument (T, 6) = q_d ... q_d'''' (rad, rad/s^k)."""
         if self._compiled is not None:
             # the kernel reads the arrays in place: each must be float64 and C-contiguous
-            nodes = self._compiled.evaluate_batch(*(np.ascontiguousarray(x, dtype=float) for x in (q, qd, qdd, q3, q4)))
+            arrays = (np.ascontiguousarray(x, dtype=float) for x in (q, qd, qdd, q3, q4))
+            nodes = self._compiled.evaluate_batch(*arrays)
             return DesiredTorque(nodes[:, 0], nodes[:, 1], nodes[:, 2])
         model, data, n = self._model, self._data, self._n
         samples = q.shape[0]
@@ -293,8 +298,11 @@ class DesiredTorqueTable:
         if last <= first:
             return
         widths = np.diff(self._times[first : last + 1])
-        scale = np.stack((np.ones_like(widths), widths, widths**2), axis=1)[:, :, None]  # time -> u derivatives
-        ends = np.concatenate((self._nodes[first:last] * scale, self._nodes[first + 1 : last + 1] * scale), axis=1)
+        # time -> u derivatives
+        scale = np.stack((np.ones_like(widths), widths, widths**2), axis=1)[:, :, None]
+        ends = np.concatenate(
+            (self._nodes[first:last] * scale, self._nodes[first + 1 : last + 1] * scale), axis=1
+        )
         self._coefficients[first:last] = _HERMITE @ ends
         self._intervals_done = last
 

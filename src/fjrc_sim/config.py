@@ -183,7 +183,9 @@ class ParameterReader:
             or not value
             or any(isinstance(v, bool) or not isinstance(v, int) for v in value)
         ):
-            raise ParameterError(f"{self._source}: '{name}' must be a non-empty list of integers, got {value!r}")
+            raise ParameterError(
+                f"{self._source}: '{name}' must be a non-empty list of integers, got {value!r}"
+            )
         outside = sorted(set(value) - set(allowed))
         if outside or len(set(value)) != len(value):
             raise ParameterError(

@@ -36,7 +36,13 @@ from typing import Any
 
 import numpy as np
 
-from fjrc_sim.config import THREAD_PLACEMENT_KEYS, ParameterError, ParameterReader, config_dir, load_parameter_files
+from fjrc_sim.config import (
+    THREAD_PLACEMENT_KEYS,
+    ParameterError,
+    ParameterReader,
+    config_dir,
+    load_parameter_files,
+)
 from fjrc_sim.modes import (
     RK4_ACCURATE_OMEGA_H,
     highest_angular_frequency,

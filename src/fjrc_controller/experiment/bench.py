@@ -827,7 +827,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 ("lockstep runs", lambda: bench_lockstep(sizes, law, work)),
                 ("realtime run", lambda: bench_realtime(sizes, law, work)),
                 ("realtime run in one process", lambda: bench_realtime(sizes, law, work, in_process=True)),
-                ("lockstep runs, loop on one CPU", lambda: bench_lockstep(sizes, law, work, loop_cpu=LOOP_CPU)),
+                (
+                    "lockstep runs, loop on one CPU",
+                    lambda: bench_lockstep(sizes, law, work, loop_cpu=LOOP_CPU),
+                ),
                 ("realtime run, idle polling", lambda: bench_realtime(sizes, law, work, idle_poll=True)),
             ]
         for name, part in parts:

@@ -90,7 +90,9 @@ def loop_cpu_parameters(cpu: int) -> dict[str, dict]:
     if cpu not in available:
         raise ParameterError(f"--loop-cpu {cpu}: this process may use CPUs {available} only")
     others = [c for c in available if c != cpu]
-    loop = {node: {"cpu_affinity": [cpu], "batch_scheduling": True} for node in ("fjrc_sim", "fjrc_controller")}
+    loop = {
+        node: {"cpu_affinity": [cpu], "batch_scheduling": True} for node in ("fjrc_sim", "fjrc_controller")
+    }
     return {**loop, "fjrc_recorder": {"cpu_affinity": others} if others else {}}
 
 
@@ -120,7 +122,9 @@ def plan_run(
         for node, placement in loop_cpu_parameters(loop_cpu).items():
             parameters[node].update(placement)
     run_file.write_text(
-        yaml.safe_dump({node: {"ros__parameters": values} for node, values in parameters.items()}, sort_keys=False)
+        yaml.safe_dump(
+            {node: {"ros__parameters": values} for node, values in parameters.items()}, sort_keys=False
+        )
     )
     return RunPlan(scenario, law, out_dir, float(duration_s), run_file)
 

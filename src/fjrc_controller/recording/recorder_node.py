@@ -35,7 +35,12 @@ from rclpy.task import Future
 
 from fjrc_controller.recording.bag_writer import BagWriter, qos_profile_dict
 from fjrc_controller.recording.schema import message_class
-from fjrc_msgs_bridge.node_params import ThreadPlacement, make_executor, node_parameters, with_default_parameter_files
+from fjrc_msgs_bridge.node_params import (
+    ThreadPlacement,
+    make_executor,
+    node_parameters,
+    with_default_parameter_files,
+)
 from fjrc_sim.config import ParameterError, ParameterReader
 
 # Created by every ROS 2 node; nobody needs it in a run recording.
