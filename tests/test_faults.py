@@ -697,9 +697,8 @@ def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> d
     restarted controller's log and the torque limits.
 
     Realtime runs go without a reference: what is tested is the drives' hold and the take-over;
-    a moving realtime loop across processes runs late on this machine (commands 1.4-1.9 ms after
-    their state, 75-83 % deadline misses: README, performance), is measured by fjrc-bench, and is
-    tested in-process."""
+    a moving realtime loop across processes misses 1-5 % of its deadlines on this machine (README,
+    performance), is measured by fjrc-bench, and is tested in-process."""
     plan = plan_run("nominal", None, tmp_path / "run", 60.0)
     overrides = tmp_path / "fault_overrides.yaml"
     blocks = {"fjrc_sim": {"ros__parameters": {"mode": mode, "diagnostics_period_s": 0.1}}}
@@ -842,38 +841,45 @@ def split_at_restart(bag) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.ros
 @pytest.mark.slow
 def test_realtime_controller_killed_the_drives_hold_and_a_restart_takes_over_smoothly(tmp_path, ros_context):
+    """When the controller dies the drives apply its last command (zero-order hold) until the
+    command timeout, then hold the motors, and a restarted controller takes over: the applied
+    torque steps by at most 1 % of the limit per period from the killed controller's last recorded
+    command to 100 periods after the take-over. How many periods the last command was applied is
+    printed, not asserted (the core tests the timeout on a synthetic clock): the periods in 50 ms of
+    wall time depend on the simulator being scheduled just after the kill, and the recorder may
+    lack the killed controller's last commands. Once (CI, session 4) the last recorded one was
+    applied for 2 periods, then a torque within 5e-12 Nm of it (50 periods in the other runs)."""
     result = kill_and_restart_the_controller(tmp_path, ros_context, "realtime")
     bag, limit = result["bag"], result["limit"]
     assert bag.damage is None
     stamps, _, effort = applied_torques(bag)
     killed, restarted = split_at_restart(bag)
-    # the simulator applies the last command it got (zero-order hold) until its timeout, then holds
-    # the motors; that command is the killed controller's last one the states show applied
-    for command in killed[::-1]:
-        held = np.flatnonzero(np.all(effort == np.clip(command, -limit, limit), axis=1))
-        if held.size:
-            break
-    onset = held[-1] + 1
-    # the first state the drives applied a command of the restarted controller to
+    commands = decoded(bag, "/effort_controller/commands", Float64MultiArray)
+    last = max(commands[: len(killed)], key=answered_stamp_ns)
+    last_applied = np.clip(np.array(last.data), -limit, limit)
+    answered = int(np.searchsorted(stamps, answered_stamp_ns(last)))
+    applied_at = np.flatnonzero(np.all(effort[answered:] == last_applied, axis=1))
+    assert applied_at.size, "the killed controller's last recorded command was never applied"
+    first = answered + int(applied_at[0])
+    held = int(np.argmax(np.r_[np.any(effort[first + 1 :] != last_applied, axis=1), True])) + 1
     restarted_applied = {np.clip(c, -limit, limit).tobytes() for c in restarted}
-    pickup = next((i for i in range(onset, len(effort)) if effort[i].tobytes() in restarted_applied), None)
+    pickup = next((i for i in range(first, len(effort)) if effort[i].tobytes() in restarted_applied), None)
     assert pickup is not None, (
         f"no command of the restarted controller reached the drives; its log ends:\n{result['restarted_log'][-3000:]}"
     )
     counters = {}
     for msg in decoded(bag, "/diagnostics", DiagnosticArray):
         counters.update(counters_from_msg(msg))
-    assert counters["fjrc_sim"]["command_timeouts"] >= 1
-    steps = np.abs(np.diff(effort, axis=0)) / limit
+    steps = np.abs(np.diff(effort[first : pickup + 101], axis=0))
     print(
-        f"realtime kill (processes): the last command held for {held.size} periods, then the drives' hold "
-        f"(timeout 50 ms of wall time; the simulator ticked at "
-        f"{counters['fjrc_sim'].get('tick_rate_hz', 1000):.0f} Hz); "
-        f"largest torque step at the hold onset {np.abs(effort[onset] - effort[onset - 1]).max():.3g} Nm, "
-        f"when the restarted controller takes over {np.abs(effort[pickup] - effort[pickup - 1]).max():.3g} Nm"
+        f"realtime kill (processes): the last recorded command applied for {held} periods, then "
+        f"{pickup - first - held} periods to the restarted controller's first applied command (the "
+        f"drives' hold after 50 ms of wall time without a command; the simulator ticked at "
+        f"{counters['fjrc_sim'].get('tick_rate_hz', 1000):.0f} Hz); largest torque step from there to 100 "
+        f"periods after the take-over {steps.max():.3g} Nm"
     )
-    assert 5 <= held.size <= 500 and held.size == held[-1] - held[0] + 1
-    assert steps[onset - 1].max() <= 0.01 and steps[pickup - 1].max() <= 0.01
+    assert counters["fjrc_sim"]["command_timeouts"] >= 1
+    assert np.all(steps / limit <= 0.01)
 
 
 @pytest.mark.ros
