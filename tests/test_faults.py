@@ -534,6 +534,45 @@ def test_a_stopped_recorder_keeps_every_message_it_received(tmp_path, talker, st
 
 
 @pytest.mark.ros
+def test_a_node_that_ends_while_the_recorder_is_stalled_loses_nothing(tmp_path):
+    """A node ends (``run_node``, as the simulator at the end of its run) right after a burst,
+    with the recorder's process stopped (SIGSTOP: a recorder behind, or descheduled): it waits
+    for the recorder to take everything (``deliver_pending``), and the bag has every message.
+    Without that wait its unacknowledged messages died with it: at the end of short runs the
+    recorder lacked the last states (or, found late, every command)."""
+    count = 5000
+    bag_dir, trigger = tmp_path / "bag", tmp_path / "publish_now"
+    recorder = start("fjrc-record", recorder_args(bag_dir), tmp_path / "recorder.log")
+    with (tmp_path / "burst.log").open("w") as log:
+        burst = subprocess.Popen(
+            [sys.executable, str(Path(__file__).with_name("burst_node.py")), str(count), str(trigger)],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    try:
+        assert wait_for_text(tmp_path / "recorder.log", "recording /burst ", 60.0)
+        time.sleep(1.0)  # the recorder's reader matched by the writer (discovery, both ways)
+        recorder.send_signal(signal.SIGSTOP)
+        trigger.touch()
+        assert wait_for_text(tmp_path / "burst.log", f"published {count}", 30.0)
+        time.sleep(1.0)  # the node is ending, the recorder still stopped
+        ended_while_stalled = burst.poll() is not None
+        recorder.send_signal(signal.SIGCONT)
+        assert burst.wait(timeout=30) == 0
+        time.sleep(0.5)
+        recorder.send_signal(signal.SIGINT)
+        assert recorder.wait(timeout=30) == 0
+    finally:
+        recorder.send_signal(signal.SIGCONT)
+        kill_all([recorder.pid, burst.pid])
+    received = [m.data[0] for m in read_with_rosbags(bag_dir).get("/burst", [])]
+    print(f"burst of {count} with the recorder stopped: {len(received)} in the bag")
+    assert not ended_while_stalled
+    assert received == [float(i) for i in range(count)]
+
+
+@pytest.mark.ros
 def test_a_killed_recorder_leaves_its_flushed_part_readable_and_replay_says_what_is_lost(tmp_path, talker):
     executor, publisher = talker
     bag_dir = tmp_path / "bag"

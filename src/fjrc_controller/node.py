@@ -243,10 +243,9 @@ class ControllerNode(Node):
             diagnostics_msg(max(now_s, 0.0), self.get_name(), counters, level, self.supervisor.mode.value)
         )
 
-    def destroy_node(self) -> None:
-        if self.context.ok():  # after Ctrl-C rclpy has already shut the context down
-            self.publish_diagnostics()
-        super().destroy_node()
+    def on_stop(self) -> None:
+        """Its last counters, as it stops (``run_node``)."""
+        self.publish_diagnostics()
 
 
 def main() -> int:

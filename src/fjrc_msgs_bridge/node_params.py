@@ -17,6 +17,7 @@ from __future__ import annotations
 import fcntl
 import math
 import os
+import signal
 import sys
 import tempfile
 import time
@@ -29,10 +30,12 @@ from typing import Any, cast
 import rclpy
 import yaml
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.task import Future
 
@@ -298,33 +301,85 @@ def node_parameters(node: Node) -> dict[str, Any]:
     return {name: parameter.value for name, parameter in node._parameters.items()}
 
 
-def run_node(make_node: Callable[[], Node], node_files: Sequence[str], argv: Sequence[str] | None = None) -> int:
-    """init, build the node, spin until Ctrl-C, shutdown or :class:`NodeStop`.
+# Longest a stopping node waits for its subscribers to take what it published (deliver_pending).
+DELIVERY_WAIT_S = 5.0
 
-    Returns the process exit code: 2 on bad parameters, the NodeStop's code otherwise.
+
+def deliver_pending(node: Node, timeout_s: float = DELIVERY_WAIT_S) -> list[str]:
+    """Wait until every subscriber that discovery knows of has matched each of ``node``'s
+    publishers and acknowledged all it was sent, for at most ``timeout_s`` (wall) in all; returns
+    the topics still owed something then.
+
+    A reliable writer's unacknowledged samples die with its process: a simulator that ended its
+    run at once, or a controller stopped right after, lost the last states and commands a busy
+    recorder had not yet taken, or all of them when the recorder had found the topic just before
+    (0.2 s runs over processes with ``fjrc-run --loop-cpu``: 2 of 6 bags lacked every command or
+    the reference). A subscriber that discovery lists but that has not matched the writer yet
+    would be skipped by ``wait_for_all_acked``: the match is waited for first. What was published
+    in the last seconds (the final counters) is acknowledged at the writer's next heartbeat: Fast
+    DDS's default period is 3 s, so a stop takes up to that much longer (measured: 3.0 s for a
+    node's last /diagnostics, 0.0-0.04 s for topics that were flowing).
+    """
+    deadline = time.monotonic() + timeout_s
+    owed = []
+    for publisher in list(node.publishers):
+        topic = publisher.topic_name
+        while (
+            publisher.get_subscription_count() < len(node.get_subscriptions_info_by_topic(topic))
+            and time.monotonic() < deadline
+        ):
+            time.sleep(0.01)
+        remaining_s = max(0.0, deadline - time.monotonic())
+        if not publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining_s * 1e9))):
+            owed.append(topic)
+    return owed
+
+
+def run_node(make_node: Callable[[], Node], node_files: Sequence[str], argv: Sequence[str] | None = None) -> int:
+    """init, build the node, spin until SIGINT, SIGTERM or :class:`NodeStop`, stop.
+
+    Stopping: the node's ``on_stop()``, if it has one (its last counters), then
+    :func:`deliver_pending`, then destroy. rclpy's own signal handlers are not installed: they
+    shut the context down on the signal, after which a node can neither publish nor wait for its
+    subscribers. Returns the process exit code: 2 on bad parameters, the NodeStop's code otherwise.
     """
     args = with_default_parameter_files(sys.argv if argv is None else argv, node_files)
-    rclpy.init(args=args)
-    node = None
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, _frame: stop.append(signum)) for sig in (signal.SIGINT, signal.SIGTERM)}
+    node = executor = None
     exit_code = 0
     try:
         node = make_node()
         executor = make_executor()
         executor.add_node(node)
-        executor.spin()
+        never = Future()
+        while not stop and rclpy.ok():
+            executor.spin_until_future_complete(never, timeout_sec=_EventsLoop.SLICE_S)
     except ParameterError as error:
         print(f"[fatal] invalid configuration: {error}", file=sys.stderr)
         exit_code = 2
-    except NodeStop as stop:
-        level = "info" if stop.exit_code == 0 else "fatal"
-        print(f"[{level}] {stop}", file=sys.stderr)
-        exit_code = stop.exit_code
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except NodeStop as stop_reason:
+        level = "info" if stop_reason.exit_code == 0 else "fatal"
+        print(f"[{level}] {stop_reason}", file=sys.stderr)
+        exit_code = stop_reason.exit_code
+    except ExternalShutdownException:
         pass
     finally:
         if node is not None:
+            if rclpy.ok():
+                on_stop = getattr(node, "on_stop", None)
+                if on_stop is not None:
+                    on_stop()
+                owed = deliver_pending(node)
+                if owed:
+                    print(f"[warn] not taken by every subscriber within {DELIVERY_WAIT_S:g} s: {owed}", file=sys.stderr)
             node.destroy_node()
+        if executor is not None:
+            executor.shutdown()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return exit_code
 
 

@@ -196,6 +196,7 @@ class SimulatorNode(Node):
         self._log = LogThrottle()
         self._stiffness = self.sim.robot.stiffness_nm_per_rad
         self._duration_ns = round(self.config.duration_s * 1e9)
+        self._stopped = False  # at the end of duration_s or diverged: advances no more
         self._diagnostics_period_ns = round(self.config.diagnostics_period_s * 1e9)
         self._next_diagnostics_ns = self._diagnostics_period_ns
         self._next_clock_ns = 0
@@ -271,12 +272,14 @@ class SimulatorNode(Node):
         self._advance(None)
 
     def _republish_if_stalled(self) -> None:
-        if self.sim.step_count == self._step_at_last_republish_check:
+        if self.sim.step_count == self._step_at_last_republish_check and not self._stopped:
             self.republished_states += 1
             self._publish_state(republished=True)
         self._step_at_last_republish_check = self.sim.step_count
 
     def _advance(self, command: np.ndarray | None) -> None:
+        if self._stopped:  # composed in one process the node outlives its end: it stays there
+            return
         try:
             if command is None:
                 self.sim.advance_realtime(time.monotonic())
@@ -284,6 +287,7 @@ class SimulatorNode(Node):
                 self.sim.advance(command)
         except SimulationDiverged as error:
             reason = f"simulation diverged, stopping: {error}"
+            self._stopped = True
             self.get_logger().fatal(reason)
             self._publish_diagnostics(ERROR, reason)
             raise NodeStop(1, reason) from error
@@ -295,6 +299,7 @@ class SimulatorNode(Node):
                 f"reached duration_s = {self.config.duration_s:g} s of sim time after {wall_s:.2f} s of wall "
                 f"time ({self.config.duration_s / wall_s:.2f}x real time)"
             )
+            self._stopped = True
             self._publish_diagnostics(OK, reason)
             raise NodeStop(0, reason)
         if now_ns >= self._next_diagnostics_ns:

@@ -186,15 +186,26 @@ class _LoggedProcess:
 # found the simulator's topics when a short run ended recorded none of its states. The lockstep
 # loop does not advance before the controller answers, so the controller (and trajectory) start
 # only once the recorder records the states (or after this long, with a warning).
+# The same at the end: a run stopped before the recorder has found the controller's or the
+# trajectory node's topics has none of them (seen in 0.2 s runs with --loop-cpu: the recorder found
+# the commands 0.5 s after the simulator had finished). Once it has, the writers' transient-local
+# history brings it all, and each node stops only once its subscribers have taken everything
+# (fjrc_msgs_bridge.node_params.deliver_pending).
 STATE_TOPICS = ("/joint_states", "/motor_states")
+OUTPUT_TOPICS = (
+    "/effort_controller/commands",
+    "/effort_controller/internals",
+    "/effort_controller/joint_trajectory",
+    "/trajectory/tool_path",
+)
 RECORDER_DISCOVERY_WAIT_S = 30.0
 
 
-def _wait_until_recorded(recorder: _LoggedProcess, topics: Sequence[str], timeout_s: float) -> None:
+def _wait_until_recorded(recorder: _LoggedProcess, topics: Sequence[str], timeout_s: float, then: str) -> None:
     deadline = time.monotonic() + timeout_s
     for topic in topics:
         if not recorder.wait_for_line(f"recording {topic} ", max(0.0, deadline - time.monotonic())):
-            print(f"fjrc-run: the recorder has not found {topic} after {timeout_s:.0f} s; starting anyway", file=sys.stderr)
+            print(f"fjrc-run: the recorder has not found {topic} after {timeout_s:.0f} s; {then}", file=sys.stderr)
             return
 
 
@@ -211,7 +222,9 @@ def run_processes(plan: RunPlan, wall_timeout_s: float) -> dict[str, int]:
             if spec.name == "fjrc_recorder" and not processes[spec.name].wait_for_line("recording to", 60.0):
                 raise RuntimeError(f"the recorder did not start: see {logs / 'fjrc_recorder.log'}")
             if spec.name == "fjrc_sim":
-                _wait_until_recorded(processes["fjrc_recorder"], STATE_TOPICS, RECORDER_DISCOVERY_WAIT_S)
+                _wait_until_recorded(
+                    processes["fjrc_recorder"], STATE_TOPICS, RECORDER_DISCOVERY_WAIT_S, "starting anyway"
+                )
         simulator = processes["fjrc_sim"].process
         try:
             codes["fjrc_sim"] = simulator.wait(timeout=wall_timeout_s)
@@ -219,12 +232,22 @@ def run_processes(plan: RunPlan, wall_timeout_s: float) -> dict[str, int]:
             print(f"fjrc-run: the simulator did not finish within {wall_timeout_s:.0f} s of wall time", file=sys.stderr)
             codes["fjrc_sim"] = processes["fjrc_sim"].stop()
             codes["timeout"] = 1
+        else:
+            _wait_until_recorded(
+                processes["fjrc_recorder"], OUTPUT_TOPICS, RECORDER_DISCOVERY_WAIT_S, "stopping anyway"
+            )
     finally:
-        # Controller and trajectory first, the recorder last, so it sees everything they sent.
-        for name in ("fjrc_controller", "fjrc_trajectory", "fjrc_sim", "fjrc_recorder"):
-            if name in processes:
-                code = processes[name].stop()
-                codes.setdefault(name, code)
+        # Controller and trajectory first (together: each may wait up to a heartbeat period for
+        # the recorder to acknowledge its last messages), the recorder last, so it sees everything.
+        for names in (("fjrc_controller", "fjrc_trajectory"), ("fjrc_sim",), ("fjrc_recorder",)):
+            stopping = [processes[name] for name in names if name in processes]
+            stoppers = [threading.Thread(target=process.stop) for process in stopping]
+            for stopper in stoppers:
+                stopper.start()
+            for stopper in stoppers:
+                stopper.join()
+            for process in stopping:
+                codes.setdefault(process.spec.name, process.process.wait())
     return codes
 
 
@@ -256,15 +279,20 @@ def run_in_process(plan: RunPlan) -> dict[str, int]:
             if stop.exit_code:
                 print(f"fjrc-run: {stop}", file=sys.stderr)
     finally:
-        # as over processes: the nodes send their last counters, the recorder takes in what is
-        # in flight, then everything stops (a NodeStop from the stopped simulator is expected)
+        # as over processes: what is in flight is answered and taken in (the controller answers
+        # the simulator's last state), the nodes send their last counters, the recorder takes
+        # those in, then everything stops (a NodeStop from the stopped simulator is expected)
+        def drain() -> None:
+            try:
+                executor.spin_until_future_complete(Future(), timeout_sec=DRAIN_S)
+            except NodeStop:
+                pass
+
+        drain()
         for node in nodes:
-            if hasattr(node, "publish_diagnostics"):
-                node.publish_diagnostics()
-        try:
-            executor.spin_until_future_complete(Future(), timeout_sec=DRAIN_S)
-        except NodeStop:
-            pass
+            if hasattr(node, "on_stop"):
+                node.on_stop()
+        drain()
         for node in reversed(nodes):
             node.destroy_node()
         executor.shutdown()
