@@ -8,9 +8,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from fjrc_controller.desired_torque import DesiredTorqueModel
+from fjrc_controller.desired_torque import IMPLEMENTATIONS, DesiredTorqueModel
 from fjrc_controller.gains import ControllerGains
 from fjrc_controller.laws import (
+    CT_HINF_SIGNALS,
     ClampedIntegral,
     CtHinfLaw,
     CtRigidLaw,
@@ -46,6 +47,12 @@ def some_p(nominal_robot) -> tuple[np.ndarray, np.ndarray]:
     return a @ a.T + 6.0 * np.eye(6), np.diag([1.0, 2.0, 0.5, 1.5, 1.0, 3.0])
 
 
+@pytest.fixture(params=IMPLEMENTATIONS)
+def implementation(request) -> str:
+    """ct_hinf compiled (fjrc_kernel) and in numpy: every ct_hinf test runs on both."""
+    return request.param
+
+
 @pytest.fixture()
 def reference_sample() -> ReferenceSample:
     t = np.linspace(0.0, 1.0, 11)
@@ -72,9 +79,9 @@ def nominal_flexible_inverse_dynamics(ref: ReferenceSample, nominal, desired) ->
 
 
 def test_on_the_reference_ct_hinf_is_the_exact_inverse_dynamics_of_the_flexible_model(
-    nominal_robot, gains, some_p, reference_sample
+    nominal_robot, gains, some_p, reference_sample, implementation
 ):
-    law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)
+    law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p, implementation=implementation)
     desired = DesiredTorqueModel(nominal_robot).evaluate(reference_sample)
     tau, internals = law.update(
         0.0, *state_on(reference_sample, nominal_robot, desired), reference_sample, DT
@@ -85,9 +92,9 @@ def test_on_the_reference_ct_hinf_is_the_exact_inverse_dynamics_of_the_flexible_
         np.testing.assert_allclose(internals[name], 0.0, atol=1e-9, err_msg=name)
 
 
-def test_ct_hinf_robust_term_is_equation_16(nominal_robot, gains, some_p, reference_sample):
+def test_ct_hinf_robust_term_is_equation_16(nominal_robot, gains, some_p, reference_sample, implementation):
     p, r = some_p
-    law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, p, r)
+    law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, p, r, implementation=implementation)
     desired = DesiredTorqueModel(nominal_robot).evaluate(reference_sample)
     q, v, theta, theta_dot = state_on(reference_sample, nominal_robot, desired)
     v = v + np.array([0.01, -0.02, 0.005, 0.03, -0.01, 0.02])
@@ -100,10 +107,10 @@ def test_ct_hinf_robust_term_is_equation_16(nominal_robot, gains, some_p, refere
 
 
 def test_ct_hinf_feeds_the_elastic_torque_error_through_k_inverse_j_and_d(
-    nominal_robot, gains, some_p, reference_sample
+    nominal_robot, gains, some_p, reference_sample, implementation
 ):
     """Shifting theta and theta' by d changes e_r and e_r' by -K^ d, so tau_ct by -(J^ Kd + D^ Kp) d."""
-    law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)
+    law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p, implementation=implementation)
     desired = DesiredTorqueModel(nominal_robot).evaluate(reference_sample)
     q, v, theta, theta_dot = state_on(reference_sample, nominal_robot, desired)
     offset = np.full(6, 1e-4)
@@ -256,7 +263,7 @@ def test_ct_hinf_rejects_a_bad_certificate(nominal_robot, gains, p, r, match):
         CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, p, r)
 
 
-def test_ct_hinf_with_a_tabulated_h_d_gives_the_same_torque(nominal_robot, gains, some_p):
+def test_ct_hinf_with_a_tabulated_h_d_gives_the_same_torque(nominal_robot, gains, some_p, implementation):
     from fjrc_controller.desired_torque import DesiredTorqueTable
 
     t = np.linspace(0.0, 1.0, 11)
@@ -265,8 +272,8 @@ def test_ct_hinf_with_a_tabulated_h_d_gives_the_same_torque(nominal_robot, gains
     )
     model = DesiredTorqueModel(nominal_robot)
     table = DesiredTorqueTable(model, reference, step_s=1e-3).build()
-    exact_law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)
-    table_law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)
+    exact_law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p, implementation=implementation)
+    table_law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p, implementation=implementation)
     for time_s in (0.1234, 0.5, 0.8765):
         ref = reference.sample(time_s)
         state = state_on(ref, nominal_robot, model.evaluate(ref))
@@ -274,3 +281,41 @@ def test_ct_hinf_with_a_tabulated_h_d_gives_the_same_torque(nominal_robot, gains
         tau_exact, _ = exact_law.update(time_s, q, v, theta, theta_dot, ref, DT)
         tau_table, _ = table_law.update(time_s, q, v, theta, theta_dot, ref, DT, desired=table.at(time_s))
         np.testing.assert_allclose(tau_table, tau_exact, rtol=1e-9, atol=1e-6)
+
+
+@pytest.mark.parametrize("robust_term", ["certificate", "scheduled"])
+def test_compiled_ct_hinf_equals_the_numpy_form_tick_after_tick(nominal_robot, gains, some_p, robust_term):
+    """300 ticks off the reference (the integral clamped on some joints, reset half-way), both
+    robust terms: every internal signal and the torque equal to rounding (1e-12 of its size)."""
+    t = np.linspace(0.0, 1.0, 11)
+    reference = SplineReference(t, Q0 + 0.3 * np.sin(np.pi * t)[:, None] ** 2 * np.array([1, -1, 1, 1, -1, 1]))
+    model = DesiredTorqueModel(nominal_robot)
+    ct_hinf = replace(gains.ct_hinf, robust_term=robust_term)
+    limit = np.full(6, 2e-4)  # reached within the run by the larger offsets below
+    laws = [CtHinfLaw(nominal_robot, ct_hinf, limit, *some_p, implementation=i) for i in ("compiled", "numpy")]
+    rng = np.random.default_rng(7)
+    clamped = 0
+    for tick in range(300):
+        if tick == 150:
+            for law in laws:
+                law.reset()
+        ref = reference.sample(tick * 3e-3)
+        desired = model.evaluate(ref)
+        q, v, theta, theta_dot = state_on(ref, nominal_robot, desired)
+        q = q - np.array([0.05, -0.02, 0.01, 1e-3, -1e-3, 1e-4]) + rng.normal(scale=1e-3, size=6)
+        v, theta = v + rng.normal(scale=0.05, size=6), theta + rng.normal(scale=1e-3, size=6)
+        (tau_c, compiled), (tau_n, numpy_form) = (
+            law.update(tick * 3e-3, q, v, theta, theta_dot, ref, DT, desired=desired) for law in laws
+        )
+        assert tuple(compiled) == tuple(numpy_form) == CT_HINF_SIGNALS
+        for name in CT_HINF_SIGNALS:
+            np.testing.assert_allclose(compiled[name], numpy_form[name], rtol=0, atol=1e-12 * np.abs(numpy_form[name]).max(), err_msg=name)
+        np.testing.assert_allclose(tau_c, tau_n, rtol=0, atol=1e-12 * np.abs(tau_n).max())
+        clamped += int(np.sum(np.abs(numpy_form["int_e"]) == limit))
+    assert clamped > 0
+
+
+def test_compiled_ct_hinf_refuses_wrong_sizes(nominal_robot, gains, some_p, reference_sample):
+    law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p)
+    with pytest.raises(ValueError, match="q must have 6 entries"):
+        law.update(0.0, np.zeros(5), np.zeros(6), np.zeros(6), np.zeros(6), reference_sample, DT)

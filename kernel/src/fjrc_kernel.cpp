@@ -1,4 +1,4 @@
-// Two compiled calls of fjrc's 1 kHz loop.
+// Three compiled parts of fjrc's 1 kHz loop.
 //
 // FlexibleJointStep: one control period of the flexible-joint plant of equations (1)-(2), RK4
 // sub-steps on Pinocchio's ABA, as src/fjrc_sim/plant.py writes them (FlexibleJointPlant.derivative):
@@ -9,6 +9,10 @@
 // recursion of src/fjrc_controller/desired_torque.py (DesiredTorqueModel.evaluate_batch, whose
 // docstring derives it), for a batch of samples: 4-7 us a sample here, against 45-85 us in
 // batches and 0.2 ms alone for the numpy form (about 60 numpy calls per batch).
+//
+// CtHinfLaw: the paper's computed torque + nonlinear H-infinity law, one tick, as
+// src/fjrc_controller/laws.py writes it (CtHinfLaw.update, whose module docstring gives it), with
+// the clamped link-error integral it keeps between ticks.
 //
 // Pinocchio is used header-only: the model is rebuilt here from the arrays Python reads off
 // its pinocchio.Model (fjrc_sim.robot.model_arrays), so nothing links libpinocchio. ABA runs in
@@ -27,7 +31,9 @@
 #include <nanobind/stl/vector.h>
 
 #include <pinocchio/algorithm/aba.hpp>
+#include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/rnea.hpp>
 #include <pinocchio/multibody.hpp>
 
 namespace nb = nanobind;
@@ -355,12 +361,127 @@ class DesiredTorque {
   std::vector<Vector6, Eigen::aligned_allocator<Vector6>> axis_, velocity_, acceleration_, jerk_, snap_;
 };
 
+// The rows CtHinfLaw.update writes, in this order (fjrc_controller.laws.CT_HINF_SIGNALS, then tau)
+constexpr int kCtHinfRows = 12;
+
+class CtHinfLaw {
+ public:
+  // robust_bandwidth (n,) > 0 selects the scheduled robust term -W N^ s; empty, the certificate's
+  // -(R^T R)^-1 N^^-1 P s with p_matrix and negative_rtr_inverse = -(R^T R)^-1 (n, n)
+  CtHinfLaw(const std::vector<std::string> &joint_types, const std::vector<int> &parents,
+            Input<nb::shape<-1, 4, 4>> placements, Input<nb::shape<-1, 3>> axes, Input<nb::ndim<1>> masses_kg,
+            Input<nb::shape<-1, 3>> levers_m, Input<nb::shape<-1, 3, 3>> rotational_inertias_kg_m2,
+            Input<nb::shape<6>> gravity_m_s2, Input<nb::ndim<1>> reflected_inertia_kg_m2,
+            Input<nb::ndim<1>> motor_damping_nm_s_per_rad, Input<nb::ndim<1>> stiffness_nm_per_rad,
+            Input<nb::ndim<1>> lambda1_per_s, Input<nb::ndim<1>> lambda2_per_s2,
+            Input<nb::ndim<1>> elastic_kp_per_s, Input<nb::ndim<1>> elastic_kd_per_s,
+            Input<nb::ndim<1>> integral_limit_rad_s, Input<nb::ndim<1>> robust_bandwidth_rad_per_s,
+            Input<nb::ndim<2>> p_matrix, Input<nb::ndim<2>> negative_rtr_inverse)
+      : n_(joint_types.size()),
+        model_(build_model({joint_types, parents, placements, axes, masses_kg, levers_m,
+                            rotational_inertias_kg_m2, gravity_m_s2})),
+        data_(model_) {
+    const long n = static_cast<long>(n_);
+    auto vector = [&](const char *name, const Input<nb::ndim<1>> &x) {
+      check_vector(name, x.shape(0), n_, x.stride(0));
+      return VectorXd(Map<const VectorXd>(x.data(), n));
+    };
+    j_ = vector("reflected_inertia_kg_m2", reflected_inertia_kg_m2);
+    d_ = vector("motor_damping_nm_s_per_rad", motor_damping_nm_s_per_rad);
+    k_ = vector("stiffness_nm_per_rad", stiffness_nm_per_rad);
+    l1_ = vector("lambda1_per_s", lambda1_per_s);
+    l2_ = vector("lambda2_per_s2", lambda2_per_s2);
+    kp_ = vector("elastic_kp_per_s", elastic_kp_per_s);
+    kd_ = vector("elastic_kd_per_s", elastic_kd_per_s);
+    limit_ = vector("integral_limit_rad_s", integral_limit_rad_s);
+    scheduled_ = robust_bandwidth_rad_per_s.shape(0) != 0;
+    if (scheduled_) {
+      bandwidth_ = vector("robust_bandwidth_rad_per_s", robust_bandwidth_rad_per_s);
+    } else {
+      for (const auto *m : {&p_matrix, &negative_rtr_inverse})
+        if (m->shape(0) != n_ || m->shape(1) != n_)
+          throw std::invalid_argument("P and -(R^T R)^-1 must be " + std::to_string(n_) + "x" +
+                                      std::to_string(n_) + " without a scheduled bandwidth");
+      p_ = Eigen::Map<const Eigen::Matrix<double, -1, -1, Eigen::RowMajor>>(p_matrix.data(), n, n);
+      negative_rtr_inverse_ =
+          Eigen::Map<const Eigen::Matrix<double, -1, -1, Eigen::RowMajor>>(negative_rtr_inverse.data(), n, n);
+    }
+    // the (J^/K^) and (D^/K^) factors as laws.py divides them, once
+    j_over_k_ = j_.cwiseQuotient(k_);
+    d_over_k_ = d_.cwiseQuotient(k_);
+    integral_ = VectorXd::Zero(n);
+    lu_ = Eigen::PartialPivLU<Eigen::MatrixXd>(n);
+  }
+
+  size_t joints() const { return n_; }
+
+  void reset() { integral_.setZero(); }
+
+  // out (12, n): e, e', Int(e), a_r, v_r, s, e_r, e_r', h_d, tau_ct, tau_ro, tau (tau = tau_ct + tau_ro)
+  void update(Input<nb::ndim<1>> q, Input<nb::ndim<1>> v, Input<nb::ndim<1>> theta,
+              Input<nb::ndim<1>> theta_dot, Input<nb::ndim<1>> ref_q, Input<nb::ndim<1>> ref_qd,
+              Input<nb::ndim<1>> ref_qdd, Input<nb::ndim<1>> h_d, Input<nb::ndim<1>> h_d_dot,
+              Input<nb::ndim<1>> h_d_ddot, double dt,
+              nb::ndarray<double, nb::shape<kCtHinfRows, -1>, nb::c_contig, nb::device::cpu> out) {
+    const long n = static_cast<long>(n_);
+    const char *names[] = {"q", "v", "theta", "theta_dot", "ref_q", "ref_qd", "ref_qdd", "h_d", "h_d_dot",
+                           "h_d_ddot"};
+    const Input<nb::ndim<1>> *inputs[] = {&q, &v, &theta, &theta_dot, &ref_q, &ref_qd, &ref_qdd, &h_d,
+                                          &h_d_dot, &h_d_ddot};
+    for (int i = 0; i < 10; ++i) check_vector(names[i], inputs[i]->shape(0), n_, inputs[i]->stride(0));
+    if (out.shape(1) != n_)
+      throw std::invalid_argument("out must be (" + std::to_string(kCtHinfRows) + ", " + std::to_string(n_) + ")");
+    auto in = [n](const Input<nb::ndim<1>> &x) { return Map<const VectorXd>(x.data(), n); };
+    const auto q_ = in(q), v_ = in(v), theta_ = in(theta), theta_dot_ = in(theta_dot);
+    const auto ref_q_ = in(ref_q), ref_qd_ = in(ref_qd), ref_qdd_ = in(ref_qdd);
+    const auto h_ = in(h_d), h_dot_ = in(h_d_dot), h_ddot_ = in(h_d_ddot);
+    auto row = [&](int r) { return Map<VectorXd>(out.data() + r * n, n); };
+    auto e = row(0), e_dot = row(1), int_e = row(2), a_r = row(3), v_r = row(4), s = row(5);
+    auto e_r = row(6), e_r_dot = row(7), h_out = row(8), tau_ct = row(9), tau_ro = row(10), tau = row(11);
+    e = ref_q_ - q_;
+    e_dot = ref_qd_ - v_;
+    integral_ = (integral_ + e * dt).cwiseMax(-limit_).cwiseMin(limit_);
+    int_e = integral_;
+    v_r = ref_qd_ + l1_.cwiseProduct(e) + l2_.cwiseProduct(int_e);
+    a_r = ref_qdd_ + l1_.cwiseProduct(e_dot) + l2_.cwiseProduct(e);
+    s = v_ - v_r;
+    e_r = h_ - k_.cwiseProduct(theta_ - q_);
+    e_r_dot = h_dot_ - k_.cwiseProduct(theta_dot_ - v_);
+    h_out = h_;
+    pinocchio::crba(model_, data_, q_, kConvention);
+    data_.M.triangularView<Eigen::StrictlyLower>() = data_.M.transpose().triangularView<Eigen::StrictlyLower>();
+    data_.M.diagonal() += j_;  // N^ = M^ + J^
+    const Eigen::MatrixXd &inertia = data_.M;
+    const Eigen::MatrixXd &coriolis = pinocchio::computeCoriolisMatrix(model_, data_, q_, v_);
+    const VectorXd &gravity = pinocchio::computeGeneralizedGravity(model_, data_, q_);
+    tau_ct = inertia * a_r + coriolis * v_r + d_.cwiseProduct(v_r) + gravity +
+             j_over_k_.cwiseProduct(h_ddot_ + kd_.cwiseProduct(e_r_dot)) +
+             d_over_k_.cwiseProduct(h_dot_ + kp_.cwiseProduct(e_r));
+    if (scheduled_) {
+      tau_ro = -bandwidth_.cwiseProduct(inertia * s);
+    } else {
+      lu_.compute(inertia);
+      tau_ro = negative_rtr_inverse_ * lu_.solve(p_ * s);
+    }
+    tau = tau_ct + tau_ro;
+  }
+
+ private:
+  size_t n_;
+  Model model_;
+  Data data_;
+  VectorXd j_, d_, k_, l1_, l2_, kp_, kd_, limit_, bandwidth_, j_over_k_, d_over_k_, integral_;
+  Eigen::MatrixXd p_, negative_rtr_inverse_;
+  bool scheduled_ = false;
+  Eigen::PartialPivLU<Eigen::MatrixXd> lu_;
+};
+
 }  // namespace
 
 NB_MODULE(fjrc_kernel, m) {
   m.doc() =
-      "The flexible-joint plant's RK4 period (fjrc_sim.plant) and h_d with its exact time derivatives "
-      "(fjrc_controller.desired_torque), compiled";
+      "The flexible-joint plant's RK4 period (fjrc_sim.plant), h_d with its exact time derivatives "
+      "(fjrc_controller.desired_torque) and the ct_hinf law's tick (fjrc_controller.laws), compiled";
   nb::class_<FlexibleJointStep>(m, "FlexibleJointStep")
       .def(nb::init<const std::vector<std::string> &, const std::vector<int> &, Input<nb::shape<-1, 4, 4>>,
                     Input<nb::shape<-1, 3>>, Input<nb::ndim<1>>, Input<nb::shape<-1, 3>>,
@@ -387,4 +508,23 @@ NB_MODULE(fjrc_kernel, m) {
            nb::arg("q3"), nb::arg("q4"),
            "h_d, h_d', h_d'' as a (samples, 3, joints) array at samples of q_d to its 4th derivative "
            "(each (samples, joints), rad and rad/s^k).");
+  nb::class_<CtHinfLaw>(m, "CtHinfLaw")
+      .def(nb::init<const std::vector<std::string> &, const std::vector<int> &, Input<nb::shape<-1, 4, 4>>,
+                    Input<nb::shape<-1, 3>>, Input<nb::ndim<1>>, Input<nb::shape<-1, 3>>,
+                    Input<nb::shape<-1, 3, 3>>, Input<nb::shape<6>>, Input<nb::ndim<1>>, Input<nb::ndim<1>>,
+                    Input<nb::ndim<1>>, Input<nb::ndim<1>>, Input<nb::ndim<1>>, Input<nb::ndim<1>>,
+                    Input<nb::ndim<1>>, Input<nb::ndim<1>>, Input<nb::ndim<1>>, Input<nb::ndim<2>>,
+                    Input<nb::ndim<2>>>(),
+           nb::arg("joint_types"), nb::arg("parents"), nb::arg("placements"), nb::arg("axes"),
+           nb::arg("masses_kg"), nb::arg("levers_m"), nb::arg("rotational_inertias_kg_m2"),
+           nb::arg("gravity_m_s2"), nb::arg("reflected_inertia_kg_m2"), nb::arg("motor_damping_nm_s_per_rad"),
+           nb::arg("stiffness_nm_per_rad"), nb::arg("lambda1_per_s"), nb::arg("lambda2_per_s2"),
+           nb::arg("elastic_kp_per_s"), nb::arg("elastic_kd_per_s"), nb::arg("integral_limit_rad_s"),
+           nb::arg("robust_bandwidth_rad_per_s"), nb::arg("p_matrix"), nb::arg("negative_rtr_inverse"))
+      .def_prop_ro("joints", &CtHinfLaw::joints)
+      .def("reset", &CtHinfLaw::reset, "Zero the link-error integral.")
+      .def("update", &CtHinfLaw::update, nb::arg("q"), nb::arg("v"), nb::arg("theta"), nb::arg("theta_dot"),
+           nb::arg("ref_q"), nb::arg("ref_qd"), nb::arg("ref_qdd"), nb::arg("h_d"), nb::arg("h_d_dot"),
+           nb::arg("h_d_ddot"), nb::arg("dt"), nb::arg("out").noconvert(),
+           "One tick into out (12, joints): e, e', Int(e), a_r, v_r, s, e_r, e_r', h_d, tau_ct, tau_ro, tau.");
 }

@@ -40,11 +40,12 @@ from __future__ import annotations
 
 from typing import Protocol
 
+import fjrc_kernel
 import numpy as np
 import pinocchio as pin
 from scipy.linalg.lapack import dgesv
 
-from fjrc_controller.desired_torque import DesiredTorque, DesiredTorqueModel
+from fjrc_controller.desired_torque import IMPLEMENTATIONS, DesiredTorque, DesiredTorqueModel
 from fjrc_controller.gains import (
     LAW_NAMES,
     ControllerGains,
@@ -56,7 +57,7 @@ from fjrc_controller.gains import (
 )
 from fjrc_controller.reference import ReferenceSample
 from fjrc_sim.config import ParameterError, ParameterReader
-from fjrc_sim.robot import FlexibleJointRobot
+from fjrc_sim.robot import FlexibleJointRobot, model_arrays
 
 Internals = dict[str, np.ndarray]
 
@@ -151,8 +152,17 @@ class LinkError:
         }
 
 
+# ct_hinf's internals, in the order both implementations give them
+CT_HINF_SIGNALS = ("e", "e_dot", "int_e", "a_r", "v_r", "s", "e_r", "e_r_dot", "h_d", "tau_ct", "tau_ro")
+
+
 class CtHinfLaw:
-    """The paper's computed torque + nonlinear H-infinity law (see the module docstring)."""
+    """The paper's computed torque + nonlinear H-infinity law (see the module docstring).
+
+    ``implementation``: ``compiled`` (the default) computes a tick in one ``fjrc_kernel.CtHinfLaw``
+    call, Pinocchio's CRBA, Coriolis matrix and gravity and the solve included; ``numpy``, as
+    written below, is the reference it is tested against (equal to rounding: tests/test_laws.py).
+    """
 
     name = "ct_hinf"
     uses_desired_torque = True  # accepts a precomputed h_d table sample in update(desired=...)
@@ -164,8 +174,11 @@ class CtHinfLaw:
         integral_limit_rad_s: np.ndarray,
         p_matrix: np.ndarray | None = None,
         r_matrix: np.ndarray | None = None,
+        implementation: str = "compiled",
     ) -> None:
         """P, R (6x6) from the certificate; needed unless ``gains.robust_term`` is ``scheduled``."""
+        if implementation not in IMPLEMENTATIONS:
+            raise ValueError(f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, got {implementation!r}")
         n = nominal.model.nv
         self._bandwidth = gains.scheduled_bandwidth_rad_per_s if gains.robust_term == "scheduled" else None
         if self._bandwidth is None:
@@ -193,9 +206,30 @@ class CtHinfLaw:
         dyn = self._dynamics
         self._j_over_k = dyn.J / dyn.K
         self._d_over_k = dyn.D / dyn.K
+        self.implementation = implementation
+        self._compiled = None
+        if implementation == "compiled":
+            certificate = self._bandwidth is None
+            self._compiled = fjrc_kernel.CtHinfLaw(
+                **model_arrays(nominal.model),
+                reflected_inertia_kg_m2=dyn.J,
+                motor_damping_nm_s_per_rad=dyn.D,
+                stiffness_nm_per_rad=dyn.K,
+                lambda1_per_s=self._link.l1,
+                lambda2_per_s2=self._link.l2,
+                elastic_kp_per_s=self._kp,
+                elastic_kd_per_s=self._kd,
+                integral_limit_rad_s=self._link.integral.limit_rad_s,
+                robust_bandwidth_rad_per_s=np.empty(0) if certificate else self._bandwidth,
+                p_matrix=self._p if certificate else np.empty((0, 0)),
+                negative_rtr_inverse=self._negative_rtr_inv if certificate else np.empty((0, 0)),
+            )
+            self._rows = len(CT_HINF_SIGNALS) + 1  # and tau
 
     def reset(self) -> None:
         self._link.integral.reset()
+        if self._compiled is not None:
+            self._compiled.reset()
 
     def update(
         self,
@@ -208,11 +242,17 @@ class CtHinfLaw:
         dt: float,
         desired: DesiredTorque | None = None,
     ) -> tuple[np.ndarray, Internals]:
+        if desired is None:
+            desired = self._desired.evaluate(ref)
+        if self._compiled is not None:
+            out = np.empty((self._rows, q.shape[0]))  # a new array each tick: the internals keep its rows
+            self._compiled.update(
+                q, v, theta, theta_dot, ref.q, ref.qd, ref.qdd, desired.h, desired.h_dot, desired.h_ddot, dt, out
+            )
+            return out[-1], dict(zip(CT_HINF_SIGNALS, out))
         dyn = self._dynamics
         signals = self._link.update(q, v, ref, dt)
         v_r, s = signals["v_r"], signals["s"]
-        if desired is None:
-            desired = self._desired.evaluate(ref)
         h, h_dot = desired.h, desired.h_dot
         stiffness = dyn.K
         e_r = h - stiffness * (theta - q)
