@@ -84,6 +84,10 @@ fjrc_controller:
       # x N_c (config/lmi.yaml: robust bandwidth, r_weight); scripts/tune_gains.py uses it by default.
       robust_term: certificate
       scheduled_bandwidth_rad_per_s: [20.0, 20.0, 10.0, 20.0, 20.0, 80.0]
+      # compiled: a tick is one call into C++ (fjrc_kernel.CtHinfLaw: CRBA, Coriolis, gravity and
+      # the solve on Pinocchio); numpy: the law as numpy and pinocchio calls, the reference the
+      # compiled one is tested against (tests/test_laws.py: 1e-12 of each signal or better)
+      implementation: compiled
 
     ct_rigid:
       # Ignoring the springs, link feedback to the motor torque is non-collocated: it destabilises

@@ -8,8 +8,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from fjrc_controller.desired_torque import IMPLEMENTATIONS, DesiredTorqueModel
-from fjrc_controller.gains import ControllerGains
+from fjrc_controller.desired_torque import DesiredTorqueModel
+from fjrc_controller.gains import LAW_IMPLEMENTATIONS, ControllerGains
 from fjrc_controller.laws import (
     CT_HINF_SIGNALS,
     ClampedIntegral,
@@ -47,10 +47,15 @@ def some_p(nominal_robot) -> tuple[np.ndarray, np.ndarray]:
     return a @ a.T + 6.0 * np.eye(6), np.diag([1.0, 2.0, 0.5, 1.5, 1.0, 3.0])
 
 
-@pytest.fixture(params=IMPLEMENTATIONS)
+@pytest.fixture(params=LAW_IMPLEMENTATIONS)
 def implementation(request) -> str:
     """ct_hinf compiled (fjrc_kernel) and in numpy: every ct_hinf test runs on both."""
     return request.param
+
+
+def on(gains: ControllerGains, implementation: str):
+    """ct_hinf's gains with its tick computed by ``implementation``."""
+    return replace(gains.ct_hinf, implementation=implementation)
 
 
 @pytest.fixture()
@@ -81,7 +86,7 @@ def nominal_flexible_inverse_dynamics(ref: ReferenceSample, nominal, desired) ->
 def test_on_the_reference_ct_hinf_is_the_exact_inverse_dynamics_of_the_flexible_model(
     nominal_robot, gains, some_p, reference_sample, implementation
 ):
-    law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p, implementation=implementation)
+    law = CtHinfLaw(nominal_robot, on(gains, implementation), gains.integral_limit_rad_s, *some_p)
     desired = DesiredTorqueModel(nominal_robot).evaluate(reference_sample)
     tau, internals = law.update(
         0.0, *state_on(reference_sample, nominal_robot, desired), reference_sample, DT
@@ -94,7 +99,7 @@ def test_on_the_reference_ct_hinf_is_the_exact_inverse_dynamics_of_the_flexible_
 
 def test_ct_hinf_robust_term_is_equation_16(nominal_robot, gains, some_p, reference_sample, implementation):
     p, r = some_p
-    law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, p, r, implementation=implementation)
+    law = CtHinfLaw(nominal_robot, on(gains, implementation), gains.integral_limit_rad_s, p, r)
     desired = DesiredTorqueModel(nominal_robot).evaluate(reference_sample)
     q, v, theta, theta_dot = state_on(reference_sample, nominal_robot, desired)
     v = v + np.array([0.01, -0.02, 0.005, 0.03, -0.01, 0.02])
@@ -110,7 +115,7 @@ def test_ct_hinf_feeds_the_elastic_torque_error_through_k_inverse_j_and_d(
     nominal_robot, gains, some_p, reference_sample, implementation
 ):
     """Shifting theta and theta' by d changes e_r and e_r' by -K^ d, so tau_ct by -(J^ Kd + D^ Kp) d."""
-    law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p, implementation=implementation)
+    law = CtHinfLaw(nominal_robot, on(gains, implementation), gains.integral_limit_rad_s, *some_p)
     desired = DesiredTorqueModel(nominal_robot).evaluate(reference_sample)
     q, v, theta, theta_dot = state_on(reference_sample, nominal_robot, desired)
     offset = np.full(6, 1e-4)
@@ -205,6 +210,7 @@ def test_reset_restarts_the_link_error_integral(nominal_robot, gains, reference_
         ("integral_limit_rad_s", [0.01, 0.01], "integral_limit_rad_s.*6 entries"),
         ("ct_hinf.lambda1_per_s", [30.0, 30.0, 30.0, -1.0, 30.0, 30.0], "ct_hinf.lambda1_per_s.*> 0"),
         ("ct_hinf.elastic_kd_per_s", "fast", "elastic_kd_per_s.*list of numbers"),
+        ("ct_hinf.implementation", "fortran", "ct_hinf.implementation.*must be one of"),
         ("pd_gravity.stiffness_nm_per_rad", 0.0, "pd_gravity.stiffness_nm_per_rad.*> 0"),
         (
             "singular_perturbation.fast_damping_nm_s_per_rad",
@@ -272,8 +278,8 @@ def test_ct_hinf_with_a_tabulated_h_d_gives_the_same_torque(nominal_robot, gains
     )
     model = DesiredTorqueModel(nominal_robot)
     table = DesiredTorqueTable(model, reference, step_s=1e-3).build()
-    exact_law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p, implementation=implementation)
-    table_law = CtHinfLaw(nominal_robot, gains.ct_hinf, gains.integral_limit_rad_s, *some_p, implementation=implementation)
+    exact_law = CtHinfLaw(nominal_robot, on(gains, implementation), gains.integral_limit_rad_s, *some_p)
+    table_law = CtHinfLaw(nominal_robot, on(gains, implementation), gains.integral_limit_rad_s, *some_p)
     for time_s in (0.1234, 0.5, 0.8765):
         ref = reference.sample(time_s)
         state = state_on(ref, nominal_robot, model.evaluate(ref))
@@ -292,7 +298,7 @@ def test_compiled_ct_hinf_equals_the_numpy_form_tick_after_tick(nominal_robot, g
     model = DesiredTorqueModel(nominal_robot)
     ct_hinf = replace(gains.ct_hinf, robust_term=robust_term)
     limit = np.full(6, 2e-4)  # reached within the run by the larger offsets below
-    laws = [CtHinfLaw(nominal_robot, ct_hinf, limit, *some_p, implementation=i) for i in ("compiled", "numpy")]
+    laws = [CtHinfLaw(nominal_robot, replace(ct_hinf, implementation=i), limit, *some_p) for i in LAW_IMPLEMENTATIONS]
     rng = np.random.default_rng(7)
     clamped = 0
     for tick in range(300):
@@ -309,7 +315,8 @@ def test_compiled_ct_hinf_equals_the_numpy_form_tick_after_tick(nominal_robot, g
         )
         assert tuple(compiled) == tuple(numpy_form) == CT_HINF_SIGNALS
         for name in CT_HINF_SIGNALS:
-            np.testing.assert_allclose(compiled[name], numpy_form[name], rtol=0, atol=1e-12 * np.abs(numpy_form[name]).max(), err_msg=name)
+            scale = np.abs(numpy_form[name]).max()
+            np.testing.assert_allclose(compiled[name], numpy_form[name], rtol=0, atol=1e-12 * scale, err_msg=name)
         np.testing.assert_allclose(tau_c, tau_n, rtol=0, atol=1e-12 * np.abs(tau_n).max())
         clamped += int(np.sum(np.abs(numpy_form["int_e"]) == limit))
     assert clamped > 0

@@ -16,6 +16,7 @@ from fjrc_sim.robot import N_JOINTS
 
 LAW_NAMES = ("ct_hinf", "ct_rigid", "pd_gravity", "singular_perturbation")
 ROBUST_TERMS = ("certificate", "scheduled")
+LAW_IMPLEMENTATIONS = ("compiled", "numpy")  # ct_hinf's tick in fjrc_kernel, or in numpy
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,7 @@ class CtHinfGains:
     elastic_kd_per_s: np.ndarray
     robust_term: str
     scheduled_bandwidth_rad_per_s: np.ndarray
+    implementation: str = "compiled"  # how a tick is computed, not a gain: fjrc_controller.laws.CtHinfLaw
 
     @classmethod
     def from_parameters(cls, read: ParameterReader, prefix: str = "ct_hinf") -> CtHinfGains:
@@ -59,6 +61,7 @@ class CtHinfGains:
             scheduled_bandwidth_rad_per_s=read.vector(
                 f"{prefix}.scheduled_bandwidth_rad_per_s", N_JOINTS, positive=True
             ),
+            implementation=read.string(f"{prefix}.implementation", choices=LAW_IMPLEMENTATIONS, default="compiled"),
         )
 
 

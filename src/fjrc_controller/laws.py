@@ -45,8 +45,9 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg.lapack import dgesv
 
-from fjrc_controller.desired_torque import IMPLEMENTATIONS, DesiredTorque, DesiredTorqueModel
+from fjrc_controller.desired_torque import DesiredTorque, DesiredTorqueModel
 from fjrc_controller.gains import (
+    LAW_IMPLEMENTATIONS,
     LAW_NAMES,
     ControllerGains,
     CtHinfGains,
@@ -159,7 +160,7 @@ CT_HINF_SIGNALS = ("e", "e_dot", "int_e", "a_r", "v_r", "s", "e_r", "e_r_dot", "
 class CtHinfLaw:
     """The paper's computed torque + nonlinear H-infinity law (see the module docstring).
 
-    ``implementation``: ``compiled`` (the default) computes a tick in one ``fjrc_kernel.CtHinfLaw``
+    ``gains.implementation`` (``ct_hinf.implementation``): ``compiled`` (the default) computes a tick in one ``fjrc_kernel.CtHinfLaw``
     call, Pinocchio's CRBA, Coriolis matrix and gravity and the solve included; ``numpy``, as
     written below, is the reference it is tested against (equal to rounding: tests/test_laws.py).
     """
@@ -174,11 +175,13 @@ class CtHinfLaw:
         integral_limit_rad_s: np.ndarray,
         p_matrix: np.ndarray | None = None,
         r_matrix: np.ndarray | None = None,
-        implementation: str = "compiled",
     ) -> None:
         """P, R (6x6) from the certificate; needed unless ``gains.robust_term`` is ``scheduled``."""
-        if implementation not in IMPLEMENTATIONS:
-            raise ValueError(f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, got {implementation!r}")
+        implementation = gains.implementation
+        if implementation not in LAW_IMPLEMENTATIONS:
+            raise ValueError(
+                f"implementation must be one of {', '.join(LAW_IMPLEMENTATIONS)}, got {implementation!r}"
+            )
         n = nominal.model.nv
         self._bandwidth = gains.scheduled_bandwidth_rad_per_s if gains.robust_term == "scheduled" else None
         if self._bandwidth is None:

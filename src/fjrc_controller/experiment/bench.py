@@ -19,11 +19,14 @@ Cores (no ROS), on the configuration in use (``$FJRC_CONFIG_DIR`` or ``config/``
   h_d'' looked up in the reference's ``DesiredTorqueTable`` as the supervisor does (the lookup
   timed with the law); ``ct_hinf_exact`` evaluates them exactly every tick instead.
   ``controller_tick_us_median`` is the law of the lockstep runs.
+  ``controller_tick_us_median_by_implementation``: that ct_hinf tick ``compiled`` (one
+  ``fjrc_kernel.CtHinfLaw`` call, the default) and ``numpy`` (``ct_hinf.implementation``), with
+  the ratio ``controller_tick_speedup_compiled_vs_numpy``.
   ``reference_sample_us_median``: ``SplineReference.sample``, the supervisor's share.
 - baselines, as ratios: the same 1 ms step by ``scipy.integrate.solve_ivp`` (DOP853 at
   rtol 1e-8, atol 1e-10, on the plant's own right-hand side ``FlexibleJointPlant.derivative``
   with Pinocchio's ABA, restarted every period; its largest link-angle deviation from our RK4
-  is reported too); each law with :class:`NumpyDynamics` in place of Pinocchio's crba,
+  is reported too); each law (ct_hinf in its numpy form) with :class:`NumpyDynamics` in place of Pinocchio's crba,
   computeCoriolisMatrix and computeGeneralizedGravity (checked against them before timing).
 - ``lmi_solve_s``: one feasibility solve of (20) (``lmi.time_one_solve``) per vertex count.
 - ``bag_write_msgs_per_s``: ``BagWriter.write`` of serialized /clock, /joint_states,
@@ -417,11 +420,14 @@ def plant_periods(sizes: Sizes) -> dict[str, Any]:
     }
 
 
-def controller_parameters(law: str) -> dict[str, Any]:
+def controller_parameters(law: str, implementation: str | None = None) -> dict[str, Any]:
+    """The controller's parameters with ``law``, and ct_hinf's ``implementation`` if given."""
     files = [config_dir() / name for name in ("robot.yaml", "lmi.yaml", "controller.yaml")]
     files.append(config_dir() / "scenarios" / f"{SCENARIO}.yaml")
     params = load_parameter_files(files, "fjrc_controller")
     params["law"] = law
+    if implementation is not None:
+        params["ct_hinf.implementation"] = implementation
     return params
 
 
@@ -458,8 +464,11 @@ def bench_laws(sizes: Sizes, lockstep_law: str) -> dict[str, Any]:
     # ct_hinf as the supervisor runs it (h_d, h_d', h_d'' looked up in the reference's table, the
     # lookup timed with the law) and with them evaluated exactly every tick
     variants = [(name, name, name == "ct_hinf") for name in LAW_NAMES] + [("ct_hinf_exact", "ct_hinf", False)]
-    def law_and_tick(law_name: str, with_table: bool) -> tuple[Any, Callable[[int], None]]:
-        _, law = law_from_parameters(ParameterReader(controller_parameters(law_name), "fjrc_controller"), nominal)
+    def law_and_tick(
+        law_name: str, with_table: bool, implementation: str | None = None
+    ) -> tuple[Any, Callable[[int], None]]:
+        parameters = controller_parameters(law_name, implementation)
+        _, law = law_from_parameters(ParameterReader(parameters, "fjrc_controller"), nominal)
 
         def tick(i: int) -> None:
             q, v, theta, theta_dot = states[i]
@@ -471,8 +480,11 @@ def bench_laws(sizes: Sizes, lockstep_law: str) -> dict[str, Any]:
     for label, law_name, with_table in variants:
         ticks, numpy_ticks = [], []
         for _ in range(sizes.repeats):
-            law, tick = law_and_tick(law_name, with_table)
+            _, tick = law_and_tick(law_name, with_table)
             ticks += time_calls(tick, sizes.ticks)
+            # the baseline swaps the dynamics of each law's numpy form (ct_hinf's compiled tick
+            # calls no NominalDynamics)
+            law, tick = law_and_tick(law_name, with_table, "numpy")
             if swap_dynamics(law, numpy_dynamics):
                 law.reset()
                 numpy_ticks += time_calls(tick, sizes.numpy_ticks)
@@ -481,6 +493,11 @@ def bench_laws(sizes: Sizes, lockstep_law: str) -> dict[str, Any]:
         if numpy_ticks:
             numpy_medians[label] = percentile_us(numpy_ticks, 50)
             speedups[label] = numpy_medians[label] / medians[label]
+    # ct_hinf as the supervisor runs it, its tick compiled (fjrc_kernel) and in numpy
+    numpy_form = []
+    for _ in range(sizes.repeats):
+        numpy_form += time_calls(law_and_tick("ct_hinf", True, "numpy")[1], sizes.ticks)
+    by_implementation = {"compiled": medians["ct_hinf"], "numpy": percentile_us(numpy_form, 50)}
     # the lockstep law's tick as a realtime loop runs it: after 0.7 ms asleep, without and with
     # fjrc-run --idle-poll's pollers
     _, tick = law_and_tick(lockstep_law, lockstep_law == "ct_hinf")
@@ -498,6 +515,8 @@ def bench_laws(sizes: Sizes, lockstep_law: str) -> dict[str, Any]:
             "controller_tick_us_median_by_law": medians,
             "controller_tick_us_p99_by_law": p99s,
             "reference_sample_us_median": percentile_us(sample_times, 50),
+            "controller_tick_us_median_by_implementation": by_implementation,
+            "controller_tick_speedup_compiled_vs_numpy": by_implementation["numpy"] / by_implementation["compiled"],
             "baseline_controller_tick_numpy_us_median_by_law": numpy_medians,
             "controller_tick_speedup_vs_numpy_by_law": speedups,
         }
