@@ -361,6 +361,36 @@ class DesiredTorque {
   std::vector<Vector6, Eigen::aligned_allocator<Vector6>> axis_, velocity_, acceleration_, jerk_, snap_;
 };
 
+// sum_p c[piece, p] x^p (c: (pieces, degree + 1, n)) and its first derivatives.size(0) - 1
+// derivatives in x, the m-th times scale^m, into out (derivatives, n): the controller's one-instant
+// reference sample (Taylor coefficients, x the time into the piece) and h_d table read (x the
+// position in the interval, scale its inverse width), each one call instead of ~10 numpy ones
+void polynomial_derivatives(Input<nb::ndim<3>> coefficients, size_t piece, double x, double scale,
+                            nb::ndarray<double, nb::ndim<2>, nb::c_contig, nb::device::cpu> out) {
+  const size_t terms = coefficients.shape(1), n = coefficients.shape(2), orders = out.shape(0);
+  if (piece >= coefficients.shape(0))
+    throw std::invalid_argument("piece " + std::to_string(piece) + " of " +
+                                std::to_string(coefficients.shape(0)));
+  if (out.shape(1) != n || orders > terms)
+    throw std::invalid_argument("out must be (at most " + std::to_string(terms) + ", " + std::to_string(n) + ")");
+  const double *c = coefficients.data() + piece * terms * n;
+  double *o = out.data();
+  for (size_t m = 0; m < orders; ++m) {
+    double factor = 1.0;  // scale^m
+    for (size_t i = 0; i < m; ++i) factor *= scale;
+    for (size_t j = 0; j < n; ++j) {
+      // Horner on d^m/dx^m: sum_{p >= m} p! / (p - m)! c_p x^(p - m)
+      double value = 0.0;
+      for (size_t p = terms; p-- > m;) {
+        double falling = 1.0;
+        for (size_t k = 0; k < m; ++k) falling *= static_cast<double>(p - k);
+        value = value * x + falling * c[p * n + j];
+      }
+      o[m * n + j] = value * factor;
+    }
+  }
+}
+
 // The rows CtHinfLaw.update writes, in this order (fjrc_controller.laws.CT_HINF_SIGNALS, then tau)
 constexpr int kCtHinfRows = 12;
 
@@ -508,6 +538,9 @@ NB_MODULE(fjrc_kernel, m) {
            nb::arg("q3"), nb::arg("q4"),
            "h_d, h_d', h_d'' as a (samples, 3, joints) array at samples of q_d to its 4th derivative "
            "(each (samples, joints), rad and rad/s^k).");
+  m.def("polynomial_derivatives", &polynomial_derivatives, nb::arg("coefficients"), nb::arg("piece"),
+        nb::arg("x"), nb::arg("scale"), nb::arg("out").noconvert(),
+        "out[m] = scale^m d^m/dx^m sum_p coefficients[piece, p] x^p for m < len(out).");
   nb::class_<CtHinfLaw>(m, "CtHinfLaw")
       .def(nb::init<const std::vector<std::string> &, const std::vector<int> &, Input<nb::shape<-1, 4, 4>>,
                     Input<nb::shape<-1, 3>>, Input<nb::ndim<1>>, Input<nb::shape<-1, 3>>,

@@ -324,14 +324,7 @@ class DesiredTorqueTable:
             self.nodes_on_demand += missing
             self.extend(missing)
         w = self._widths[k]
-        u = (t - self._starts[k]) / w
-        u2, u3 = u * u, u * u * u
-        powers = np.array(
-            [
-                [1.0, u, u2, u3, u3 * u, u3 * u2],
-                [0.0, 1.0 / w, 2.0 * u / w, 3.0 * u2 / w, 4.0 * u3 / w, 5.0 * u3 * u / w],
-                [0.0, 0.0, 2.0 / w**2, 6.0 * u / w**2, 12.0 * u2 / w**2, 20.0 * u3 / w**2],
-            ]
-        )
-        h, h_dot, h_ddot = powers @ self._coefficients[k]
-        return DesiredTorque(h, h_dot, h_ddot)
+        # the interval's quintic in u = (t - start) / w and its first two derivatives in t
+        rows = np.empty((3, self._coefficients.shape[2]))
+        fjrc_kernel.polynomial_derivatives(self._coefficients, k, (t - self._starts[k]) / w, 1.0 / w, rows)
+        return DesiredTorque(*rows)

@@ -15,6 +15,7 @@ import bisect
 import math
 from dataclasses import dataclass
 
+import fjrc_kernel
 import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline
 
@@ -68,7 +69,8 @@ class SplineReference:
         self._derivatives = [self._spline.derivative(k) for k in range(1, 5)]
         # For one instant (the controller, every tick) the five BSpline evaluations cost about
         # 25 us; the same numbers come from each polynomial piece's Taylor coefficients at its
-        # left end (derivatives 0..5, the 5th constant on a quintic's piece) in one product.
+        # left end (derivatives 0..5, the 5th constant on a quintic's piece): 5.5 us as one numpy
+        # product, 1.2 us in one fjrc_kernel call.
         degree = 5
         inner = self._spline.t[degree : self._spline.t.size - degree]
         self._piece_starts = np.unique(inner)[:-1]
@@ -76,11 +78,6 @@ class SplineReference:
         self._taylor = np.stack(
             [self._spline(self._piece_starts, nu=k) / math.factorial(k) for k in range(degree + 1)], axis=1
         )  # (pieces, power, joints)
-        # row m of the derivative-m weights: d^m/dt^m of dt^j / j!, i.e. the powers shifted by m
-        self._power_index = np.array([[j - m if j >= m else degree + 1 for j in range(degree + 1)] for m in range(5)])
-        self._factorial_ratio = np.array(
-            [[math.factorial(j) / math.factorial(j - m) if j >= m else 0.0 for j in range(degree + 1)] for m in range(5)]
-        )
         self.end_velocity = pick(end_velocity)
         self.end_acceleration = pick(end_acceleration)
         self.start_velocity = pick(start_velocity)
@@ -110,9 +107,8 @@ class SplineReference:
     def _sample_at(self, t: float) -> ReferenceSample:
         """``sample_inside`` at one instant (the controller's path, every tick)."""
         piece = max(0, bisect.bisect_right(self._piece_start_list, t) - 1)
-        dt = t - self._piece_start_list[piece]
-        powers = np.array([1.0, dt, dt * dt, dt**3, dt**4, dt**5, 0.0])
-        rows = (self._factorial_ratio * powers[self._power_index]) @ self._taylor[piece]
+        rows = np.empty((5, self._taylor.shape[2]))
+        fjrc_kernel.polynomial_derivatives(self._taylor, piece, t - self._piece_start_list[piece], 1.0, rows)
         return ReferenceSample(*rows)
 
     def sample(self, t: float) -> ReferenceSample:
