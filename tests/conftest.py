@@ -9,13 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from fjrc_msgs_bridge.node_params import use_isolated_domain
+from fjrc_msgs_bridge.node_params import use_dds_profile, use_isolated_domain
 from fjrc_sim.config import config_dir, load_parameter_files
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 # before any test creates an rclpy context (the domain is read when a context starts)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 use_isolated_domain("test")
+use_dds_profile()
 
 
 @pytest.fixture(scope="session")

@@ -1,10 +1,16 @@
+import os
+import subprocess
+import sys
+
 import pytest
 
 from fjrc_msgs_bridge.node_params import (
+    DDS_PROFILES_VARIABLE,
     DOMAIN_IDS,
     isolated_domain_id,
     node_name_of,
     node_specific_overrides,
+    use_dds_profile,
     use_isolated_domain,
     with_default_parameter_files,
 )
@@ -85,6 +91,30 @@ def test_the_users_domain_is_kept_and_a_missing_one_is_filled_in():
     assert use_isolated_domain("run", {"ROS_DOMAIN_ID": "7"}) == "7"
     env: dict[str, str] = {}
     assert int(use_isolated_domain("run", env)) in DOMAIN_IDS["run"] and env["ROS_DOMAIN_ID"]
+
+
+def test_the_users_dds_profile_is_kept_and_ours_is_used_otherwise(monkeypatch, tmp_path):
+    assert use_dds_profile({DDS_PROFILES_VARIABLE: "/their/profile.xml"}) == "/their/profile.xml"
+    env: dict[str, str] = {}
+    assert use_dds_profile(env) == str(config_dir() / "fastdds.xml") == env[DDS_PROFILES_VARIABLE]
+    monkeypatch.setenv("FJRC_CONFIG_DIR", str(tmp_path))  # a configuration without one: none set
+    env = {}
+    assert use_dds_profile(env) is None and not env
+
+
+def test_fast_dds_reads_our_profile_without_an_error():
+    """Fast DDS only logs a profile it cannot read (and runs on its defaults): a broken one is
+    seen here, ours is not."""
+    script = "import rclpy; rclpy.init(); rclpy.create_node('profile_check').destroy_node(); rclpy.shutdown()"
+
+    def errors(profile: str) -> str:
+        env = {**os.environ, DDS_PROFILES_VARIABLE: profile}
+        run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stderr
+        return run.stdout + run.stderr
+
+    assert "XMLPARSER" not in errors(str(config_dir() / "fastdds.xml"))
+    assert "XMLPARSER" in errors(str(config_dir() / "robot.yaml"))  # no XML: the check can fail
 
 
 def test_a_throttled_log_line_is_due_once_per_period_and_key(monkeypatch):

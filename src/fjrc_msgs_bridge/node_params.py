@@ -8,8 +8,9 @@ same validating constructors the cores use offline; a bad or unknown key stops t
 before it creates any publisher, with the key named.
 
 Also here: the DDS domain a test session or a tool (``fjrc-run``, ``fjrc-bench``) runs on when
-the user set none (:func:`use_isolated_domain`), and where a node's threads run
-(:class:`ThreadPlacement`, :func:`use_fifo_scheduling`).
+the user set none (:func:`use_isolated_domain`), the Fast DDS profile every fjrc process uses
+(:func:`use_dds_profile`), how a node stops without losing what it sent (:func:`deliver_pending`),
+and where a node's threads run (:class:`ThreadPlacement`, :func:`use_fifo_scheduling`).
 """
 
 from __future__ import annotations
@@ -344,6 +345,7 @@ def run_node(make_node: Callable[[], Node], node_files: Sequence[str], argv: Seq
     subscribers. Returns the process exit code: 2 on bad parameters, the NodeStop's code otherwise.
     """
     args = with_default_parameter_files(sys.argv if argv is None else argv, node_files)
+    use_dds_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop: list[int] = []
     previous = {sig: signal.signal(sig, lambda signum, _frame: stop.append(signum)) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -427,6 +429,34 @@ def isolated_domain_id(kind: str, lock_dir: Path | None = None) -> int:
         _reservations.append(descriptor)
         return domain
     return ids[start]
+
+
+# -- Fast DDS profile -----------------------------------------------------------------------------
+# Fast DDS 2.14 (Jazzy's) reads its XML profiles from this variable; FASTDDS_DEFAULT_PROFILES_FILE
+# is Fast DDS 3's name and is ignored here (checked: a profile given there changed nothing).
+DDS_PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
+
+
+def use_dds_profile(env: MutableMapping[str, str] | None = None) -> str | None:
+    """Point ``env`` (default ``os.environ``) at ``config/fastdds.xml`` unless the user named a
+    profile file; returns the file in use (None: none). Call before the process's first
+    ``rclpy.init``: Fast DDS reads the profiles once. Child processes inherit it.
+
+    The profile shortens every writer's heartbeat period from Fast DDS's 3 s to 0.1 s. A reader
+    acknowledges, and asks again for what it missed, when a heartbeat comes. With 3 s a stopping
+    node waited up to 3 s for its last messages to be acknowledged (``deliver_pending``); a
+    lockstep loop waited 24-67 s for a controller restarted after a SIGKILL, 2-4 s with 0.1 s (3
+    runs each); and a sample a reader lost (a full shared-memory queue) would hold back all later
+    ones of its topic until the next heartbeat, which a writer killed meanwhile takes with it: the
+    suspected cause, not reproduced, of 1,252 commands of a SIGKILLed controller missing from a
+    bag (session 5, twice)."""
+    env = os.environ if env is None else env
+    if DDS_PROFILES_VARIABLE not in env:
+        profile = config_dir() / "fastdds.xml"
+        if not profile.is_file():
+            return None
+        env[DDS_PROFILES_VARIABLE] = str(profile)
+    return env[DDS_PROFILES_VARIABLE]
 
 
 def use_isolated_domain(kind: str, env: MutableMapping[str, str] | None = None) -> str:

@@ -87,7 +87,7 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
-from fjrc_msgs_bridge.node_params import use_isolated_domain
+from fjrc_msgs_bridge.node_params import use_dds_profile, use_isolated_domain
 from fjrc_sim.config import ParameterReader, config_dir, load_parameter_files
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
@@ -826,6 +826,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     law = args.law or Scenario.load(SCENARIO).law
     use_isolated_domain("run")
+    use_dds_profile()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="fjrc-bench-") as scratch:

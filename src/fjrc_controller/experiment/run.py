@@ -343,9 +343,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"fjrc-run: {error}", file=sys.stderr)
         return 2
     # a domain of the run's own unless the user set one, for the node processes and in-process alike
-    from fjrc_msgs_bridge.node_params import use_isolated_domain
+    from fjrc_msgs_bridge.node_params import use_dds_profile, use_isolated_domain
 
     domain = use_isolated_domain("run")
+    use_dds_profile()  # for the nodes it starts, and its own in-process ones
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     print(
         f"fjrc-run: {plan.scenario.name} with {plan.law}, {plan.duration_s:.2f} s of sim time -> {plan.out_dir} "

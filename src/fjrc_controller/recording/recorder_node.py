@@ -39,6 +39,7 @@ from fjrc_msgs_bridge.node_params import (
     ThreadPlacement,
     make_executor,
     node_parameters,
+    use_dds_profile,
     with_default_parameter_files,
 )
 from fjrc_sim.config import ParameterError, ParameterReader
@@ -131,6 +132,7 @@ class RecorderNode(Node):
 def main(argv: Sequence[str] | None = None) -> int:
     """``fjrc-record``: record until SIGINT or SIGTERM, then drain and finish the bag (module docstring)."""
     args = with_default_parameter_files(sys.argv if argv is None else argv, ["recorder.yaml"])
+    use_dds_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop: list[int] = []
     previous = {

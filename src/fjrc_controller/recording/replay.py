@@ -22,6 +22,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from fjrc_controller.recording.bag_reader import BagContents, BagError, RecordedMessage, read_bag
 from fjrc_controller.recording.schema import message_class
+from fjrc_msgs_bridge.node_params import use_dds_profile
 
 
 def select(bag: BagContents, topics: Sequence[str] | None, start_s: float, duration_s: float | None) -> list[RecordedMessage]:
@@ -110,6 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"fjrc-replay: topics not in the bag: {', '.join(unknown)}", file=sys.stderr)
         return 1
     messages = select(bag, args.topics, args.start, args.duration)
+    use_dds_profile()
     rclpy.init(args=ros_args)
     player = BagPlayer(bag, sorted({m.topic for m in messages}))
     try:
