@@ -8,13 +8,16 @@ mode, ``_on_realtime_tick``). Every message is also published for real (no subsc
 publishing costs what it costs; only the delivery between the nodes is skipped.
 
     PYTHONPATH=src .venv/bin/python scripts/profile_tick.py [--periods N] [--sleep-us 700] [--mode realtime]
-        [--record FILE] [--compare FILE FILE]
+        [--record FILE] [--compare FILE FILE] [--parts]
 
 ``--sleep-us``: sleep that long before each node's part, as each process idles between its
 callbacks in a realtime run (caches then go cold: the same code runs 3-5x slower here).
 ``--record``: keep every state, command and internals message of the run, for ``--compare``
-of two builds (bit for bit, else the largest difference of the numbers). Prints the median,
-p10 and p90 (us) per period of each node over the periods after ``--warmup``.
+of two builds (bit for bit, else the largest difference of the numbers). ``--parts``: also the
+median of each part of those callbacks (decoding a state, supervisor, reference sample, law,
+encoding, publishing; the simulator's step and publishing), each call timed by a wrapper that
+adds about 0.3 us. Prints the median, p10 and p90 (us) per period of each node over the periods
+after ``--warmup``.
 Not a test: the figures drift with the machine; compare builds alternately.
 """
 
@@ -25,6 +28,7 @@ import pickle
 import sys
 import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +51,44 @@ class Tap:
 
     def __getattr__(self, name: str):
         return getattr(self._publisher, name)
+
+
+class PartTimer:
+    """Times every call of the methods it wraps, once ``recording`` is set."""
+
+    def __init__(self) -> None:
+        self.samples: dict[str, list[int]] = defaultdict(list)
+        self.recording = False
+
+    def wrap(self, owner: object, attribute: str, label: str) -> None:
+        inner, samples = getattr(owner, attribute), self.samples[label]
+
+        def timed(*args, **kwargs):
+            start = time.perf_counter_ns()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                if self.recording:
+                    samples.append(time.perf_counter_ns() - start)
+
+        setattr(owner, attribute, timed)
+
+
+def time_parts(timer: PartTimer, sim, controller, command: Tap, realtime: bool) -> None:
+    supervisor = controller.supervisor
+    for owner, attribute, label in (
+        (controller._decoder, "decode_serialized", "controller: decode a state"),
+        (supervisor, "update", "controller: supervisor (with the law)"),
+        (supervisor._reference, "sample", "controller:   reference sample"),
+        (supervisor.law, "update", "controller:   law"),
+        (controller._commands, "encode", "controller: encode the command"),
+        (command._publisher, "publish", "controller: publish the command"),
+        (controller._internals, "encode", "controller: encode the internals"),
+        (supervisor, "work_ahead", "controller: work ahead (h_d table)"),
+        (sim.sim, "advance_realtime" if realtime else "advance", "simulator: step"),
+        (sim, "_publish_state", "simulator: publish the states"),
+    ):
+        timer.wrap(owner, attribute, label)
 
 
 def build(scenario_name: str, law: str, mode: str, directory: Path):
@@ -104,12 +146,16 @@ def run(options: argparse.Namespace) -> dict:
         sim._motor_pub = motor = Tap(sim._motor_pub, keep("motor"))
         controller._command_pub = command = Tap(controller._command_pub, keep("commands"))
         controller._internals_pub = Tap(controller._internals_pub, keep("internals"))
-        sim._publish_state()
         realtime = options.mode == "realtime"
+        timer = PartTimer()
+        if options.parts:
+            time_parts(timer, sim, controller, command, realtime)
+        sim._publish_state()
         sleep_s = options.sleep_us * 1e-6
         clock = time.perf_counter_ns
         controller_ns, sim_ns = [], []
-        for _ in range(options.periods):
+        for period in range(options.periods):
+            timer.recording = period >= options.warmup
             if sleep_s:
                 time.sleep(sleep_s)
             start = clock()
@@ -136,7 +182,9 @@ def run(options: argparse.Namespace) -> dict:
     for name, samples in (("controller", controller_ns), ("simulator", sim_ns)):
         us = np.array(samples[options.warmup :]) * 1e-3
         result[name] = {q: float(np.percentile(us, q)) for q in (10, 50, 90)}
-    return result
+    counted = options.periods - options.warmup
+    parts = {label: (float(np.median(ns)) * 1e-3, len(ns) / counted) for label, ns in timer.samples.items() if ns}
+    return result, parts
 
 
 MESSAGE_TYPES = {"link": "JointState", "motor": "JointState", "commands": "Float64MultiArray", "internals": "Float64MultiArray"}
@@ -194,12 +242,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sleep-us", type=float, default=0.0)
     parser.add_argument("--record", help="keep every message of the run in this file")
     parser.add_argument("--compare", nargs=2, metavar="FILE", help="compare two --record files and exit")
+    parser.add_argument("--parts", action="store_true", help="also time each part of the callbacks")
     options = parser.parse_args(argv)
     if options.compare:
         return compare(*options.compare)
-    result = run(options)
+    result, parts = run(options)
     for name, figures in result.items():
         print(f"{name}: median {figures[50]:.1f} us (p10 {figures[10]:.1f}, p90 {figures[90]:.1f})")
+    for label, (median_us, per_period) in parts.items():
+        print(f"  {label:40s} median {median_us:6.1f} us, {per_period:.1f} calls a period")
     return 0
 
 
