@@ -183,7 +183,9 @@ def run(options: argparse.Namespace) -> dict:
         us = np.array(samples[options.warmup :]) * 1e-3
         result[name] = {q: float(np.percentile(us, q)) for q in (10, 50, 90)}
     counted = options.periods - options.warmup
-    parts = {label: (float(np.median(ns)) * 1e-3, len(ns) / counted) for label, ns in timer.samples.items() if ns}
+    parts = {
+        label: (float(np.median(ns)) * 1e-3, len(ns) / counted) for label, ns in timer.samples.items() if ns
+    }
     return result, parts
 
 

@@ -294,11 +294,16 @@ def test_compiled_ct_hinf_equals_the_numpy_form_tick_after_tick(nominal_robot, g
     """300 ticks off the reference (the integral clamped on some joints, reset half-way), both
     robust terms: every internal signal and the torque equal to rounding (1e-12 of its size)."""
     t = np.linspace(0.0, 1.0, 11)
-    reference = SplineReference(t, Q0 + 0.3 * np.sin(np.pi * t)[:, None] ** 2 * np.array([1, -1, 1, 1, -1, 1]))
+    reference = SplineReference(
+        t, Q0 + 0.3 * np.sin(np.pi * t)[:, None] ** 2 * np.array([1, -1, 1, 1, -1, 1])
+    )
     model = DesiredTorqueModel(nominal_robot)
     ct_hinf = replace(gains.ct_hinf, robust_term=robust_term)
     limit = np.full(6, 2e-4)  # reached within the run by the larger offsets below
-    laws = [CtHinfLaw(nominal_robot, replace(ct_hinf, implementation=i), limit, *some_p) for i in LAW_IMPLEMENTATIONS]
+    laws = [
+        CtHinfLaw(nominal_robot, replace(ct_hinf, implementation=i), limit, *some_p)
+        for i in LAW_IMPLEMENTATIONS
+    ]
     rng = np.random.default_rng(7)
     clamped = 0
     for tick in range(300):
@@ -316,7 +321,9 @@ def test_compiled_ct_hinf_equals_the_numpy_form_tick_after_tick(nominal_robot, g
         assert tuple(compiled) == tuple(numpy_form) == CT_HINF_SIGNALS
         for name in CT_HINF_SIGNALS:
             scale = np.abs(numpy_form[name]).max()
-            np.testing.assert_allclose(compiled[name], numpy_form[name], rtol=0, atol=1e-12 * scale, err_msg=name)
+            np.testing.assert_allclose(
+                compiled[name], numpy_form[name], rtol=0, atol=1e-12 * scale, err_msg=name
+            )
         np.testing.assert_allclose(tau_c, tau_n, rtol=0, atol=1e-12 * np.abs(tau_n).max())
         clamped += int(np.sum(np.abs(numpy_form["int_e"]) == limit))
     assert clamped > 0

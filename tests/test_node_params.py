@@ -109,7 +109,9 @@ def test_fast_dds_reads_our_profile_without_an_error():
 
     def errors(profile: str) -> str:
         env = {**os.environ, DDS_PROFILES_VARIABLE: profile}
-        run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60)
+        run = subprocess.run(
+            [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=60
+        )
         assert run.returncode == 0, run.stderr
         return run.stdout + run.stderr
 

@@ -20,9 +20,17 @@ def profile(*args: str) -> str:
 @pytest.mark.ros
 def test_two_runs_send_the_same_messages_bit_for_bit_and_every_part_is_timed(tmp_path):
     first, second = tmp_path / "first.pickle", tmp_path / "second.pickle"
-    out = profile("--mode", "lockstep", "--periods", "60", "--warmup", "10", "--parts", "--record", str(first))
+    out = profile(
+        "--mode", "lockstep", "--periods", "60", "--warmup", "10", "--parts", "--record", str(first)
+    )
     profile("--mode", "lockstep", "--periods", "60", "--warmup", "10", "--record", str(second))
-    for part in ("decode a state", "supervisor (with the law)", "law", "publish the command", "simulator: step"):
+    for part in (
+        "decode a state",
+        "supervisor (with the law)",
+        "law",
+        "publish the command",
+        "simulator: step",
+    ):
         assert part in out, out
     assert "controller: decode a state" in out and "2.0 calls a period" in out
     compared = profile("--compare", str(first), str(second))

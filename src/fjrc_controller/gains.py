@@ -61,7 +61,9 @@ class CtHinfGains:
             scheduled_bandwidth_rad_per_s=read.vector(
                 f"{prefix}.scheduled_bandwidth_rad_per_s", N_JOINTS, positive=True
             ),
-            implementation=read.string(f"{prefix}.implementation", choices=LAW_IMPLEMENTATIONS, default="compiled"),
+            implementation=read.string(
+                f"{prefix}.implementation", choices=LAW_IMPLEMENTATIONS, default="compiled"
+            ),
         )
 
 

@@ -160,9 +160,10 @@ CT_HINF_SIGNALS = ("e", "e_dot", "int_e", "a_r", "v_r", "s", "e_r", "e_r_dot", "
 class CtHinfLaw:
     """The paper's computed torque + nonlinear H-infinity law (see the module docstring).
 
-    ``gains.implementation`` (``ct_hinf.implementation``): ``compiled`` (the default) computes a tick in one ``fjrc_kernel.CtHinfLaw``
-    call, Pinocchio's CRBA, Coriolis matrix and gravity and the solve included; ``numpy``, as
-    written below, is the reference it is tested against (equal to rounding: tests/test_laws.py).
+    ``gains.implementation`` (``ct_hinf.implementation``): ``compiled`` (the default) computes a
+    tick in one ``fjrc_kernel.CtHinfLaw`` call, Pinocchio's CRBA, Coriolis matrix and gravity and
+    the solve included; ``numpy``, as written below, is the reference it is tested against (equal
+    to rounding: tests/test_laws.py).
     """
 
     name = "ct_hinf"
@@ -250,8 +251,9 @@ class CtHinfLaw:
         if self._compiled is not None:
             out = np.empty((self._rows, q.shape[0]))  # a new array each tick: the internals keep its rows
             self._compiled.update(
-                q, v, theta, theta_dot, ref.q, ref.qd, ref.qdd, desired.h, desired.h_dot, desired.h_ddot, dt, out
-            )
+                q, v, theta, theta_dot, ref.q, ref.qd, ref.qdd, desired.h, desired.h_dot, desired.h_ddot, dt,
+                out,
+            )  # fmt: skip
             return out[-1], dict(zip(CT_HINF_SIGNALS, out))
         dyn = self._dynamics
         signals = self._link.update(q, v, ref, dt)

@@ -317,9 +317,9 @@ def deliver_pending(node: Node, timeout_s: float = DELIVERY_WAIT_S) -> list[str]
     (0.2 s runs over processes with ``fjrc-run --loop-cpu``: 2 of 6 bags lacked every command or
     the reference). A subscriber that discovery lists but that has not matched the writer yet
     would be skipped by ``wait_for_all_acked``: the match is waited for first. What was published
-    in the last seconds (the final counters) is acknowledged at the writer's next heartbeat: Fast
-    DDS's default period is 3 s, so a stop takes up to that much longer (measured: 3.0 s for a
-    node's last /diagnostics, 0.0-0.04 s for topics that were flowing).
+    last (the final counters) is acknowledged at the writer's next heartbeat: with Fast DDS's
+    default period a stop took up to 3 s longer (3.0 s for a node's last /diagnostics), with
+    ``config/fastdds.xml``'s 0.1 s (:func:`use_dds_profile`) 0.02-0.1 s.
     """
     deadline = time.monotonic() + timeout_s
     owed = []
@@ -348,7 +348,10 @@ def run_node(make_node: Callable[[], Node], node_files: Sequence[str], argv: Seq
     use_dds_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop: list[int] = []
-    previous = {sig: signal.signal(sig, lambda signum, _frame: stop.append(signum)) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {
+        sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
     node = executor = None
     exit_code = 0
     try:
@@ -375,7 +378,10 @@ def run_node(make_node: Callable[[], Node], node_files: Sequence[str], argv: Seq
                     on_stop()
                 owed = deliver_pending(node)
                 if owed:
-                    print(f"[warn] not taken by every subscriber within {DELIVERY_WAIT_S:g} s: {owed}", file=sys.stderr)
+                    print(
+                        f"[warn] not taken by every subscriber within {DELIVERY_WAIT_S:g} s: {owed}",
+                        file=sys.stderr,
+                    )
             node.destroy_node()
         if executor is not None:
             executor.shutdown()

@@ -26,8 +26,9 @@ Cores (no ROS), on the configuration in use (``$FJRC_CONFIG_DIR`` or ``config/``
 - baselines, as ratios: the same 1 ms step by ``scipy.integrate.solve_ivp`` (DOP853 at
   rtol 1e-8, atol 1e-10, on the plant's own right-hand side ``FlexibleJointPlant.derivative``
   with Pinocchio's ABA, restarted every period; its largest link-angle deviation from our RK4
-  is reported too); each law (ct_hinf in its numpy form) with :class:`NumpyDynamics` in place of Pinocchio's crba,
-  computeCoriolisMatrix and computeGeneralizedGravity (checked against them before timing).
+  is reported too); each law (ct_hinf in its numpy form) with :class:`NumpyDynamics` in place of
+  Pinocchio's crba, computeCoriolisMatrix and computeGeneralizedGravity (checked against them
+  before timing).
 - ``lmi_solve_s``: one feasibility solve of (20) (``lmi.time_one_solve``) per vertex count.
 - ``bag_write_msgs_per_s``: ``BagWriter.write`` of serialized /clock, /joint_states,
   /motor_states, /effort_controller/commands and /effort_controller/internals messages, one
@@ -498,6 +499,7 @@ def bench_laws(sizes: Sizes, lockstep_law: str) -> dict[str, Any]:
     for _ in range(sizes.repeats):
         numpy_form += time_calls(law_and_tick("ct_hinf", True, "numpy")[1], sizes.ticks)
     by_implementation = {"compiled": medians["ct_hinf"], "numpy": percentile_us(numpy_form, 50)}
+    compiled_speedup = by_implementation["numpy"] / by_implementation["compiled"]
     # the lockstep law's tick as a realtime loop runs it: after 0.7 ms asleep, without and with
     # fjrc-run --idle-poll's pollers
     _, tick = law_and_tick(lockstep_law, lockstep_law == "ct_hinf")
@@ -516,7 +518,7 @@ def bench_laws(sizes: Sizes, lockstep_law: str) -> dict[str, Any]:
             "controller_tick_us_p99_by_law": p99s,
             "reference_sample_us_median": percentile_us(sample_times, 50),
             "controller_tick_us_median_by_implementation": by_implementation,
-            "controller_tick_speedup_compiled_vs_numpy": by_implementation["numpy"] / by_implementation["compiled"],
+            "controller_tick_speedup_compiled_vs_numpy": compiled_speedup,
             "baseline_controller_tick_numpy_us_median_by_law": numpy_medians,
             "controller_tick_speedup_vs_numpy_by_law": speedups,
         }

@@ -201,11 +201,16 @@ OUTPUT_TOPICS = (
 RECORDER_DISCOVERY_WAIT_S = 30.0
 
 
-def _wait_until_recorded(recorder: _LoggedProcess, topics: Sequence[str], timeout_s: float, then: str) -> None:
+def _wait_until_recorded(
+    recorder: _LoggedProcess, topics: Sequence[str], timeout_s: float, then: str
+) -> None:
     deadline = time.monotonic() + timeout_s
     for topic in topics:
         if not recorder.wait_for_line(f"recording {topic} ", max(0.0, deadline - time.monotonic())):
-            print(f"fjrc-run: the recorder has not found {topic} after {timeout_s:.0f} s; {then}", file=sys.stderr)
+            print(
+                f"fjrc-run: the recorder has not found {topic} after {timeout_s:.0f} s; {then}",
+                file=sys.stderr,
+            )
             return
 
 
