@@ -740,7 +740,11 @@ def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> d
     performance), is measured by fjrc-bench, and is tested in-process."""
     plan = plan_run("nominal", None, tmp_path / "run", 60.0)
     overrides = tmp_path / "fault_overrides.yaml"
-    blocks = {"fjrc_sim": {"ros__parameters": {"mode": mode, "diagnostics_period_s": 0.1}}}
+    blocks = {
+        "fjrc_sim": {"ros__parameters": {"mode": mode, "diagnostics_period_s": 0.1}},
+        # the bag on disk close behind what the recorder has (the lockstep kill waits for that)
+        "fjrc_recorder": {"ros__parameters": {"flush_period_s": 0.2}},
+    }
     overrides.write_text(yaml.safe_dump(blocks))
     args = {spec.name: [*plan.ros_args(spec), "--params-file", str(overrides)] for spec in NODES}
     executables = {spec.name: spec.executable for spec in NODES}
@@ -766,6 +770,15 @@ def kill_and_restart_the_controller(tmp_path: Path, ros_context, mode: str) -> d
                     and probe.sim_time_ns > probe.reference_start_ns + 1_500_000_000
                 ),
                 timeout_s=120.0,
+            )
+            # The killed controller's commands reach the bag only if the recorder took them before
+            # the kill: it found the controller's topic 1.3 s after the simulator's, and both 3.6 s
+            # after its start, once the loop ran 2x real time (session 5: 2,570 states without
+            # their command). Kill once the bag holds commands up to about 1 s of sim time ago.
+            assert spin_until(
+                executor,
+                ThrottledCheck(lambda: bag_has_command_after(plan.bag_dir, probe.sim_time_ns - 1_000_000_000), 0.3),
+                timeout_s=60.0,
             )
         else:  # the recorder may find the controller's topic late: count from when it has
             assert spin_until(executor, lambda: probe.recorded("/effort_controller/commands"), timeout_s=60.0)
