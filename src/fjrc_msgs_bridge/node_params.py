@@ -452,10 +452,8 @@ def use_dds_profile(env: MutableMapping[str, str] | None = None) -> str | None:
     acknowledges, and asks again for what it missed, when a heartbeat comes. With 3 s a stopping
     node waited up to 3 s for its last messages to be acknowledged (``deliver_pending``); a
     lockstep loop waited 24-67 s for a controller restarted after a SIGKILL, 2-4 s with 0.1 s (3
-    runs each); and a sample a reader lost (a full shared-memory queue) would hold back all later
-    ones of its topic until the next heartbeat, which a writer killed meanwhile takes with it: the
-    suspected cause, not reproduced, of 1,252 commands of a SIGKILLed controller missing from a
-    bag (session 5, twice)."""
+    runs each); and a sample a reader lost (a full shared-memory queue) holds back the later ones
+    of its topic until the next heartbeat."""
     env = os.environ if env is None else env
     if DDS_PROFILES_VARIABLE not in env:
         profile = config_dir() / "fastdds.xml"
