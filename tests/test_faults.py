@@ -447,20 +447,32 @@ def decoded(bag, topic: str, message_type) -> list:
     return [deserialize_message(m.data, message_type) for m in bag.of_topic(topic)]
 
 
-def check_complete_lockstep_record(bag) -> tuple[list[int], list[int]]:
+def check_complete_lockstep_record(bag, killed_at_ns: int | None = None) -> tuple[list[int], list[int]]:
     """Every state from 0 to the last is in the bag, and for (almost) every state the simulator
     advanced from, the command that answered it. Returns (state stamps, stamps whose command is
     missing). On this loaded machine the recorder missed a command now and then (1 of 3,600 in one
     run, with the writer keeping 1,000, now 10,000); the tests allow 0.1 % and print it. Blocks
     after a controller restart (370, 598) were the restarted controller's commands, which the
     recorder had not discovered yet when the run was stopped: the kill test now stops only once
-    the recorder has them (kill_and_restart_the_controller)."""
+    the recorder has them (kill_and_restart_the_controller).
+
+    ``killed_at_ns``: the state a SIGKILLed controller left unanswered. The commands it sent that
+    the recorder had not yet taken died with it (61 periods once, the recorder that far behind):
+    the run of missing commands that ends there is not counted, up to 1 s of them."""
     stamps = sorted(
         {nanoseconds_from_time(m.header.stamp) for m in decoded(bag, "/joint_states", JointState)}
     )
     assert stamps[0] == 0 and np.all(np.diff(stamps) == 1_000_000)
     answered = {answered_stamp_ns(m) for m in decoded(bag, "/effort_controller/commands", Float64MultiArray)}
     missing = [s for s in stamps[:-1] if s not in answered]
+    if killed_at_ns is not None:
+        lost = {s for s in missing if s < killed_at_ns}
+        tail = killed_at_ns - 1_000_000
+        while tail in lost:
+            tail -= 1_000_000
+        died = (killed_at_ns - 1_000_000 - tail) // 1_000_000
+        assert died <= 1000, f"the {died} commands before the kill are not in the bag"
+        missing = [s for s in missing if not tail < s < killed_at_ns]
     assert len(missing) <= max(1, len(stamps) // 1000), (
         f"no command in the bag for the states at {missing[:5]} ns"
     )
@@ -942,7 +954,8 @@ def test_lockstep_controller_killed_the_loop_waits_and_resumes_without_a_step(tm
     assert bag.damage is None
     stamps, wall, effort = applied_torques(bag)
     gap = int(np.argmax(np.diff(wall)))  # the loop waited for the new controller here
-    _, unrecorded = check_complete_lockstep_record(bag)  # every state and its command, across the kill
+    # every state and its command, across the kill (but what the recorder had not taken at the kill)
+    _, unrecorded = check_complete_lockstep_record(bag, killed_at_ns=int(stamps[gap]))
     steps = np.abs(np.diff(effort, axis=0)) / limit
     handover_step, tracking_step, after_step = steps[gap].max(), steps[: gap - 1].max(), steps[gap:].max()
     print(

@@ -10,9 +10,9 @@ time, to a callback): under load that lags the receipt, so order by the messages
 Subscriptions keep all history: a burst that outruns the writer waits in DDS instead of
 overwriting older messages.
 
-Nothing received is lost on a normal stop. ``fjrc-record`` handles SIGINT and SIGTERM itself
-(rclpy's handlers would shut the context down under it): the signal ends the spin, then
-``destroy_node`` takes every message still queued in the subscriptions (received by DDS, not
+Nothing received is lost on a normal stop. ``fjrc-record`` stops as every fjrc node does
+(``fjrc_msgs_bridge.node_params.run_node``, whose own SIGINT and SIGTERM handlers leave the
+context up): the signal ends the spin, then ``destroy_node`` takes every message still queued in the subscriptions (received by DDS, not
 yet handed to a callback), writes them, and finishes the bag. The bag is also flushed (chunk
 closed, file written) every ``flush_period_s`` of wall time, so a SIGKILL loses at most that
 last stretch: the rest stays readable (``bag_reader``, ``fjrc-replay``).
@@ -20,33 +20,21 @@ last stretch: the rest stays readable (``bag_reader``, ``fjrc-replay``).
 
 from __future__ import annotations
 
-import signal
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
 
 from fjrc_controller.recording.bag_writer import BagWriter, qos_profile_dict
 from fjrc_controller.recording.schema import message_class
-from fjrc_msgs_bridge.node_params import (
-    ThreadPlacement,
-    make_executor,
-    node_parameters,
-    use_dds_profile,
-    with_default_parameter_files,
-)
-from fjrc_sim.config import ParameterError, ParameterReader
+from fjrc_msgs_bridge.node_params import ThreadPlacement, node_parameters, run_node
+from fjrc_sim.config import ParameterReader
 
 # Created by every ROS 2 node; nobody needs it in a run recording.
 _IGNORED = frozenset({"/parameter_events"})
-_SPIN_SLICE_S = 0.05  # the longest a stop signal waits to be noticed
 _DRAIN_LIMIT_S = 5.0  # publishers may go on sending while we drain: stop after this long
 
 
@@ -131,29 +119,4 @@ class RecorderNode(Node):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``fjrc-record``: record until SIGINT or SIGTERM, then drain and finish the bag (module docstring)."""
-    args = with_default_parameter_files(sys.argv if argv is None else argv, ["recorder.yaml"])
-    use_dds_profile()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-    previous = {
-        sig: signal.signal(sig, lambda signum, _frame: stop.append(signum))
-        for sig in (signal.SIGINT, signal.SIGTERM)
-    }
-    node = None
-    try:
-        node = RecorderNode()
-        executor = make_executor()
-        executor.add_node(node)
-        never = Future()
-        while not stop:
-            executor.spin_until_future_complete(never, timeout_sec=_SPIN_SLICE_S)
-        return 0
-    except ParameterError as error:
-        print(f"[fatal] invalid configuration: {error}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+    return run_node(RecorderNode, ["recorder.yaml"], argv)
