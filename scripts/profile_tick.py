@@ -134,7 +134,9 @@ def build(scenario_name: str, law: str, mode: str, directory: Path):
     return context, sim, controller
 
 
-def run(options: argparse.Namespace) -> dict:
+def run(options: argparse.Namespace) -> tuple[dict, dict]:
+    """(per node: p10, p50, p90 of its per-period cost, us; per timed part: median us and calls
+    a period, empty without ``--parts``)."""
     with tempfile.TemporaryDirectory() as directory:
         context, sim, controller = build(options.scenario, options.law, options.mode, Path(directory))
         record = {"link": [], "motor": [], "commands": [], "internals": []} if options.record else None

@@ -48,6 +48,7 @@ from fjrc_msgs_bridge.limits import JointLimits, StateBounds
 from fjrc_msgs_bridge.node_params import (
     LogThrottle,
     ThreadPlacement,
+    matched_every_known_subscriber,
     node_parameters,
     run_node,
     use_fifo_scheduling,
@@ -219,8 +220,7 @@ class ControllerNode(Node):
             self._reference_source_matched_s is not None
             and now_s - self._reference_source_matched_s >= LATCHED_DELIVERY_S
         )
-        known = len(self.get_subscriptions_info_by_topic(self._command_pub.topic_name))
-        outputs_matched = self._command_pub.get_subscription_count() >= known
+        outputs_matched = matched_every_known_subscriber(self, self._command_pub)
         ready = outputs_matched and (self.supervisor.has_reference or no_reference_to_come)
         if ready or now_s >= self._starting_until_s:
             self._starting_until_s = None

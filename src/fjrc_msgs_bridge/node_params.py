@@ -36,6 +36,7 @@ from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.task import Future
@@ -306,6 +307,13 @@ def node_parameters(node: Node) -> dict[str, Any]:
 DELIVERY_WAIT_S = 5.0
 
 
+def matched_every_known_subscriber(node: Node, publisher: Publisher) -> bool:
+    """Whether ``publisher`` has matched every subscription of its topic that discovery lists
+    (a subscriber is listed before the writer has matched it, and is skipped until then)."""
+    known = node.get_subscriptions_info_by_topic(publisher.topic_name)
+    return publisher.get_subscription_count() >= len(known)
+
+
 def deliver_pending(node: Node, timeout_s: float = DELIVERY_WAIT_S) -> list[str]:
     """Wait until every subscriber that discovery knows of has matched each of ``node``'s
     publishers and acknowledged all it was sent, for at most ``timeout_s`` (wall) in all; returns
@@ -324,15 +332,11 @@ def deliver_pending(node: Node, timeout_s: float = DELIVERY_WAIT_S) -> list[str]
     deadline = time.monotonic() + timeout_s
     owed = []
     for publisher in list(node.publishers):
-        topic = publisher.topic_name
-        while (
-            publisher.get_subscription_count() < len(node.get_subscriptions_info_by_topic(topic))
-            and time.monotonic() < deadline
-        ):
+        while not matched_every_known_subscriber(node, publisher) and time.monotonic() < deadline:
             time.sleep(0.01)
         remaining_s = max(0.0, deadline - time.monotonic())
         if not publisher.wait_for_all_acked(Duration(nanoseconds=int(remaining_s * 1e9))):
-            owed.append(topic)
+            owed.append(publisher.topic_name)
     return owed
 
 

@@ -12,8 +12,9 @@ overwriting older messages.
 
 Nothing received is lost on a normal stop. ``fjrc-record`` stops as every fjrc node does
 (``fjrc_msgs_bridge.node_params.run_node``, whose own SIGINT and SIGTERM handlers leave the
-context up): the signal ends the spin, then ``destroy_node`` takes every message still queued in the subscriptions (received by DDS, not
-yet handed to a callback), writes them, and finishes the bag. The bag is also flushed (chunk
+context up): the signal ends the spin, then ``destroy_node`` takes every message still queued
+in the subscriptions (received by DDS, not yet handed to a callback), writes them, and finishes
+the bag. The bag is also flushed (chunk
 closed, file written) every ``flush_period_s`` of wall time, so a SIGKILL loses at most that
 last stretch: the rest stays readable (``bag_reader``, ``fjrc-replay``).
 """
