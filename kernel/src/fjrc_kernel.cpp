@@ -375,17 +375,17 @@ void polynomial_derivatives(Input<nb::ndim<3>> coefficients, size_t piece, doubl
     throw std::invalid_argument("out must be (at most " + std::to_string(terms) + ", " + std::to_string(n) + ")");
   const double *c = coefficients.data() + piece * terms * n;
   double *o = out.data();
-  for (size_t m = 0; m < orders; ++m) {
-    double factor = 1.0;  // scale^m
-    for (size_t i = 0; i < m; ++i) factor *= scale;
+  std::vector<double> falling(terms);  // p! / (p - m)!, the weight of c_p in the m-th derivative
+  double factor = 1.0;                  // scale^m
+  for (size_t m = 0; m < orders; ++m, factor *= scale) {
+    for (size_t p = m; p < terms; ++p) {
+      falling[p] = 1.0;
+      for (size_t k = 0; k < m; ++k) falling[p] *= static_cast<double>(p - k);
+    }
     for (size_t j = 0; j < n; ++j) {
       // Horner on d^m/dx^m: sum_{p >= m} p! / (p - m)! c_p x^(p - m)
       double value = 0.0;
-      for (size_t p = terms; p-- > m;) {
-        double falling = 1.0;
-        for (size_t k = 0; k < m; ++k) falling *= static_cast<double>(p - k);
-        value = value * x + falling * c[p * n + j];
-      }
+      for (size_t p = terms; p-- > m;) value = value * x + falling[p] * c[p * n + j];
       o[m * n + j] = value * factor;
     }
   }
