@@ -52,11 +52,11 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import expm
 
 from fjrc_controller.control.desired_torque import DesiredTorqueModel, DesiredTorqueTable
 from fjrc_controller.control.gains import ControllerGains
 from fjrc_controller.control.laws import CtHinfLaw, make_law
+from fjrc_controller.control.margins import closed_loop, gain_margin, law_feedback, pole_summary
 from fjrc_controller.experiment.closed_loop import (
     ClosedLoop,
     LoopOptions,
@@ -91,135 +91,6 @@ def say(text: str) -> None:
 
 
 # ----------------------------------------------------------------------------- linear analysis
-
-
-def plant_matrices(robot: FlexibleJointRobot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """x = [dq, dq', dtheta, dtheta'] about rest at q (springs wound by gravity), input dtau."""
-    n = q.size
-    m_inv = np.linalg.inv(robot.mass_matrix(q))
-    k, j, d = robot.stiffness_nm_per_rad, robot.reflected_inertia_kg_m2, robot.motor_damping_nm_s_per_rad
-    gravity_gradient = pin.computeGeneralizedGravityDerivatives(robot.model, robot.data, q)
-    a = np.zeros((4 * n, 4 * n))
-    a[:n, n : 2 * n] = np.eye(n)
-    a[n : 2 * n, :n] = -m_inv @ (np.diag(k) + gravity_gradient)
-    a[n : 2 * n, 2 * n : 3 * n] = m_inv @ np.diag(k)
-    a[2 * n : 3 * n, 3 * n :] = np.eye(n)
-    a[3 * n :, :n] = np.diag(k / j)
-    a[3 * n :, 2 * n : 3 * n] = -np.diag(k / j)
-    a[3 * n :, 3 * n :] = -np.diag(d / j)
-    b = np.zeros((4 * n, n))
-    b[3 * n :] = np.diag(1.0 / j)
-    return a, b
-
-
-def law_feedback(name: str, gains: ControllerGains, nominal: FlexibleJointRobot, q: np.ndarray, p, r):
-    """dtau = Fx x + Fz z at rest on a still reference q (z = Int(e) after this tick's update)."""
-    n = q.size
-    j, d, k = (
-        nominal.reflected_inertia_kg_m2,
-        nominal.motor_damping_nm_s_per_rad,
-        nominal.stiffness_nm_per_rad,
-    )
-    n_hat = nominal.mass_matrix(q) + np.diag(j)
-    gravity_gradient = pin.computeGeneralizedGravityDerivatives(nominal.model, nominal.data, q)
-    fq, fv, ft, ftd, fz = (np.zeros((n, n)) for _ in range(5))
-    if name == "pd_gravity":
-        ft -= np.diag(gains.pd_gravity.stiffness_nm_per_rad)
-        ftd -= np.diag(gains.pd_gravity.damping_nm_s_per_rad)
-    else:
-        if name.startswith("ct_hinf"):
-            link = gains.ct_hinf.link
-            if name == "ct_hinf_scheduled":
-                robust = np.diag(gains.ct_hinf.scheduled_bandwidth_rad_per_s) @ n_hat
-            else:
-                robust = np.linalg.inv(r.T @ r) @ np.linalg.solve(n_hat, p)
-        else:
-            rigid = gains.ct_rigid if name == "ct_rigid" else gains.singular_perturbation.rigid
-            link, robust = rigid.link, np.diag(rigid.s_gain_nm_s_per_rad)
-        l1, l2 = np.diag(link.lambda1_per_s), np.diag(link.lambda2_per_s2)
-        # N^ a_r + D^ v_r + G^' dq - k s with a_r = -L1 dq' - L2 dq, v_r = -L1 dq + L2 z,
-        # s = dq' + L1 dq - L2 z
-        fq += -n_hat @ l2 - np.diag(d) @ l1 + gravity_gradient - robust @ l1
-        fv += -n_hat @ l1 - robust
-        fz += np.diag(d) @ l2 + robust @ l2
-        if name.startswith("ct_hinf"):  # K^-1 J^ Kd e_r' + K^-1 D^ Kp e_r with e_r = -K^ (dtheta - dq)
-            kd, kp = gains.ct_hinf.elastic_kd_per_s, gains.ct_hinf.elastic_kp_per_s
-            ftd -= np.diag(j * kd)
-            fv += np.diag(j * kd)
-            ft -= np.diag(d * kp)
-            fq += np.diag(d * kp)
-        if name == "singular_perturbation":
-            kf = gains.singular_perturbation.fast_damping_nm_s_per_rad
-            fv += np.diag(kf)
-            ftd -= np.diag(kf)
-    del k  # the law uses K^ only through h = K^ (theta - q), which cancels in e_r's K^-1 factors
-    return np.hstack([fq, fv, ft, ftd]), fz
-
-
-def closed_loop(
-    plant: FlexibleJointRobot,
-    feedback,
-    q: np.ndarray,
-    period_s: float,
-    loop_gain: float = 1.0,
-    latency_periods: int = 0,
-):
-    """Closed-loop transition matrix over one period; state [x_k, z_{k-1}] (z only for laws with
-    an integral), plus u_{k-1} with ``latency_periods`` 1 (the command from x_k acts over the next
-    period but one)."""
-    n = q.size
-    a, b = plant_matrices(plant, q)
-    block = expm(np.block([[a, b], [np.zeros((n, 5 * n))]]) * period_s)
-    ad, bd = block[: 4 * n, : 4 * n], block[: 4 * n, 4 * n :]
-    fx, fz = (loop_gain * f for f in feedback)
-    integrate = np.zeros((n, 4 * n))
-    integrate[:, :n] = -period_s * np.eye(n)  # z_k = z_{k-1} + dt e_k, e = -dq
-    if np.any(fz):  # u_k = fx x_k + fz z_k
-        law_x, law_z = fx + fz @ integrate, fz
-        integral_rows = [np.hstack([integrate, np.eye(n)])]
-    else:  # no integral in this law: leave its (unused) integrator states out
-        law_x, law_z = fx, np.zeros((n, 0))
-        integral_rows = []
-    states = law_z.shape[1]
-    if latency_periods == 0:
-        top = np.hstack([ad + bd @ law_x, bd @ law_z])
-        return np.vstack([top] + integral_rows)
-    if latency_periods != 1:
-        raise ValueError(f"latency_periods must be 0 or 1, got {latency_periods}")
-    return np.vstack(
-        [np.hstack([ad, np.zeros((4 * n, states)), bd])]
-        + [np.hstack([row, np.zeros((n, n))]) for row in integral_rows]
-        + [np.hstack([law_x, law_z, np.zeros((n, n))])]
-    )
-
-
-def pole_summary(matrix: np.ndarray, period_s: float) -> tuple[float, float]:
-    """(spectral radius, smallest damping ratio of the oscillatory poles, from s = log(z) / T)."""
-    z = np.linalg.eigvals(matrix)
-    with np.errstate(divide="ignore"):  # the latency states' poles at z = 0
-        s = np.log(z.astype(complex)) / period_s
-    oscillatory = np.abs(s.imag) > 1.0
-    zeta = -s.real[oscillatory] / np.abs(s[oscillatory])
-    return float(np.abs(z).max()), float(zeta.min()) if zeta.size else 1.0
-
-
-def gain_margin(plant, feedback, configurations, period_s: float, latency_periods: int = 0) -> float:
-    def stable(factor: float) -> bool:
-        return all(
-            pole_summary(closed_loop(plant, feedback(q), q, period_s, factor, latency_periods), period_s)[0]
-            < 1.0
-            for q in configurations
-        )
-
-    low, high = 1.0, 8.0
-    if not stable(low):
-        return 0.0
-    if stable(high):
-        return high
-    for _ in range(12):
-        middle = 0.5 * (low + high)
-        low, high = (middle, high) if stable(middle) else (low, middle)
-    return low
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -352,8 +223,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--latency-periods",
         type=int,
         default=0,
-        choices=(0, 1),
-        help="command latency, periods (margins; sims: 1 = realtime, each command one period late)",
+        help="command latency, periods (margins; sims: d >= 1 = realtime, each command d periods late)",
+    )
+    parser.add_argument(
+        "--velocity-cutoff-hz",
+        type=float,
+        default=0.0,
+        help="margins: the law sees velocities as a drive estimates them, low-passed at this cut-off "
+        "(0: exact)",
     )
     parser.add_argument(
         "--reference-arrives-s",
@@ -403,13 +280,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{np.round(planned.peak_joint_speed_rad_per_s, 3)} rad/s"
     )
 
+    cutoff = args.velocity_cutoff_hz or None
     if not args.skip_margins:
         configurations = [
             reference.sample(t).q for t in np.linspace(0.0, reference.duration_s, args.configurations)
         ]
         say(
             f"\nmargins: smallest damping ratio / spectral radius over {len(configurations)} configurations, "
-            f"{args.latency_periods} period(s) of latency"
+            f"{args.latency_periods} period(s) of latency, velocities "
+            + (f"estimated by the drive ({cutoff:g} Hz)" if cutoff else "exact")
         )
         plants = {scenario: build_plant(scenario) for scenario in dict.fromkeys([NOMINAL, *args.scenarios])}
         for name in args.laws:
@@ -422,7 +301,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 plant = plants[scenario]
                 worst = [
                     pole_summary(
-                        closed_loop(plant, feedback(q), q, period_s, latency_periods=args.latency_periods),
+                        closed_loop(plant, feedback(q), q, period_s, 1.0, args.latency_periods, cutoff),
                         period_s,
                     )
                     for q in configurations
@@ -434,12 +313,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                 configurations[:: max(1, len(configurations) // 4)],
                 period_s,
                 args.latency_periods,
+                cutoff,
             )
             say(f"  {name:22s} gain margin (nominal) {margin:.2f}; " + "; ".join(line))
 
     if not args.skip_sims:
         duration_s = args.sim_seconds or args.reference_start_s + reference.duration_s + SETTLE_S
-        timing = "realtime, commands 1 period late" if args.latency_periods else "lockstep"
+        timing = "lockstep"
+        if args.latency_periods:
+            timing = f"realtime, commands {args.latency_periods} period(s) late"
         say(
             f"\nclosed loop as fjrc-run ({timing}): reference from {args.reference_arrives_s} s, "
             f"moving {args.reference_start_s}-{args.reference_start_s + reference.duration_s:.2f} s; "

@@ -9,14 +9,12 @@ peak), from rest to rest. ct_hinf runs with the gains of config/controller.yaml 
 P = N_c W N_c with N_c = N^(q_0) and R = I, so that the robust gain (R^T R)^-1 N^^-1 P is W N_c at
 q_0 (W in rad/s, the decay rate of s per joint): this reference leaves the certificate's region
 (joint 4 moves 0.5 rad). The committed certificate itself is checked on the empty-gripper plant
-with the linearised sampled loop of scripts/tune_gains.py.
+with the linearised sampled loop of fjrc_controller.control.margins.
 """
 
 from __future__ import annotations
 
-import importlib.util
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,6 +25,7 @@ from support.tolerances import (
     mass_matrix_magnitudes,
 )
 
+from fjrc_controller.control import margins
 from fjrc_controller.control.gains import ControllerGains
 from fjrc_controller.control.laws import CtHinfLaw, NominalDynamics, make_law
 from fjrc_controller.experiment.closed_loop import ClosedLoop, LoopOptions
@@ -230,15 +229,6 @@ def test_disturbance_vanishes_without_mismatch_and_with_the_law_on_the_reference
         assert np.all(np.abs(w[k]) <= bound), (k, w[k], bound)
 
 
-def tune_script():
-    """scripts/tune_gains.py as a module: its linearised closed loop is the one the gains were tuned with."""
-    path = Path(__file__).resolve().parents[1] / "scripts" / "tune_gains.py"
-    spec = importlib.util.spec_from_file_location("tune_gains", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_committed_certificate_keeps_the_empty_gripper_plant_damped(robot_description, nominal, gains):
     """N^ carries the 165 kg payload: with none, the wrist's loop gain is 2-4x the design's. The loop
     linearised at rest (1 kHz, zero-order hold) keeps every oscillatory pole damped at the region's
@@ -251,16 +241,15 @@ def test_committed_certificate_keeps_the_empty_gripper_plant_damped(robot_descri
     simulator = load_parameter_files([config_dir() / "simulator.yaml"], "fjrc_sim")
     start = np.array(simulator["initial_q_rad"], dtype=float)
     empty = FlexibleJointRobot.build(robot_description, payload_mass_kg=0.0)
-    tune = tune_script()
     for where, q in {
         "region centre": region.centre_rad,
         "reference start": start,
         "region corner q_min": region.q_min_rad,
         "region corner q_max": region.q_max_rad,
     }.items():
-        feedback = tune.law_feedback("ct_hinf", gains, nominal, q, certificate.P, certificate.R)
-        loop = tune.closed_loop(empty, feedback, q, CONTROL_PERIOD_S)
-        radius, damping = tune.pole_summary(loop, CONTROL_PERIOD_S)
+        feedback = margins.law_feedback("ct_hinf", gains, nominal, q, certificate.P, certificate.R)
+        loop = margins.closed_loop(empty, feedback, q, CONTROL_PERIOD_S)
+        radius, damping = margins.pole_summary(loop, CONTROL_PERIOD_S)
         print(f"payload 0 kg, {where}: spectral radius {radius:.4f}, smallest damping ratio {damping:.3f}")
         assert radius < 1.0, where
         assert damping >= 0.05, where
