@@ -39,6 +39,19 @@ fjrc_sim:
       payload_com_offset_m: [0.0, 0.0, 0.0]
       stiffness_scale: 1.0     # > 0, one number or a list of 6
       damping_scale: 1.0       # >= 0, one number or a list of 6
+    friction:
+      # motor-side friction of each axis, unknown to the controller, in link-side units
+      # (src/fjrc_sim/friction.py): tau_f(w) = (Fc + (Fs - Fc) exp(-(w / ws)^2)) tanh(w / w_eps) + Fv w,
+      # w = theta'. Each per-axis value is one number or a list of 6 (joint_1..joint_6); all zero =
+      # no friction term at all. Friction can raise the RK4 sub-steps: substeps: 0 takes at least
+      # max over axes of Fs / (w_eps J) x control_period_s / 0.3 (fjrc-sim --print-modes tells).
+      coulomb_nm: 0.0                 # Fc, Nm, >= 0: the sliding level
+      static_nm: 0.0                  # Fs, Nm, >= coulomb_nm on every axis: the breakaway level
+      stribeck_velocity_rad_s: 0.05   # ws, rad/s, > 0: how fast Fs falls to Fc
+      viscous_nm_s_per_rad: 0.0       # Fv, Nm s/rad, >= 0: on top of the robot's motor damping D
+      # w_eps, rad/s, > 0, one number: the smooth sign's width; below breakaway a motor creeps at
+      # about w_eps atanh(tau / Fs), and the smaller it is the more sub-steps friction needs
+      sign_velocity_rad_s: 1.0e-4
     # s, > 0, realtime mode: with no command for this long (wall time) the drives hold the motors
     command_timeout_s: 0.05
     # 0-99, realtime mode: SCHED_FIFO priority of the node's threads (0 = normal scheduling), as

@@ -3,7 +3,11 @@
 // FlexibleJointStep: one control period of the flexible-joint plant of equations (1)-(2), RK4
 // sub-steps on Pinocchio's ABA, as src/fjrc_sim/plant.py writes them (FlexibleJointPlant.derivative):
 //
-//   q' = v,  v' = aba(q, v, h),  theta'' = (tau - D theta' - h) / J,  h = K (theta - q).
+//   q' = v,  v' = aba(q, v, h),  theta'' = (tau - D theta' - h - tau_f(theta')) / J,  h = K (theta - q),
+//
+// with the motor-side friction tau_f(w) = (Fc + (Fs - Fc) exp(-(w / ws)^2)) tanh(w / w_eps) + Fv w
+// (src/fjrc_sim/friction.py) only once set_friction gave one; without it the motor equation has no
+// tau_f term at all, the same operations as a plant without friction.
 //
 // DesiredTorque: h_d = RNEA(q_d, q_d', q_d'') and its exact h_d', h_d'' along a reference, by the
 // recursion of src/fjrc_controller/control/desired_torque.py (DesiredTorqueModel.evaluate_batch, whose
@@ -168,6 +172,35 @@ class FlexibleJointStep {
 
   size_t joints() const { return n_; }
 
+  // Motor-side friction per joint (n,) each, link-side units (Nm, rad/s, Nm s/rad), and the smooth
+  // sign's width w_eps (rad/s); all zero turns it off. Values are checked by fjrc_sim.friction.
+  void set_friction(Input<nb::ndim<1>> coulomb_nm, Input<nb::ndim<1>> static_nm,
+                    Input<nb::ndim<1>> stribeck_velocity_rad_s, Input<nb::ndim<1>> viscous_nm_s_per_rad,
+                    double sign_velocity_rad_s) {
+    check_vector("coulomb_nm", coulomb_nm.shape(0), n_, coulomb_nm.stride(0));
+    check_vector("static_nm", static_nm.shape(0), n_, static_nm.stride(0));
+    check_vector("stribeck_velocity_rad_s", stribeck_velocity_rad_s.shape(0), n_,
+                 stribeck_velocity_rad_s.stride(0));
+    check_vector("viscous_nm_s_per_rad", viscous_nm_s_per_rad.shape(0), n_, viscous_nm_s_per_rad.stride(0));
+    if (!(sign_velocity_rad_s > 0.0) || !std::isfinite(sign_velocity_rad_s))
+      throw std::invalid_argument("sign_velocity_rad_s must be finite and > 0, got " +
+                                  std::to_string(sign_velocity_rad_s));
+    const long n = static_cast<long>(n_);
+    const Map<const VectorXd> ws(stribeck_velocity_rad_s.data(), n);
+    if (!(ws.array() > 0.0).all())
+      throw std::invalid_argument("stribeck_velocity_rad_s must be > 0");
+    coulomb_ = Map<const VectorXd>(coulomb_nm.data(), n);
+    static_ = Map<const VectorXd>(static_nm.data(), n);
+    stribeck_ = ws;
+    viscous_ = Map<const VectorXd>(viscous_nm_s_per_rad.data(), n);
+    sign_velocity_ = sign_velocity_rad_s;
+    friction_torque_.resize(n);
+    friction_ = (coulomb_.array() != 0.0).any() || (static_.array() != 0.0).any() ||
+                (viscous_.array() != 0.0).any();
+  }
+
+  bool has_friction() const { return friction_; }
+
   // x = [q, v, theta, theta'] (4n,) advanced in place by duration_s, substeps RK4 steps,
   // motor torque tau (n,, Nm) held. Neither array is copied: both must be float64, contiguous.
   void advance(nb::ndarray<double, nb::ndim<1>, nb::device::cpu> x,
@@ -220,7 +253,18 @@ class FlexibleJointStep {
     slope_.segment(0, n) = v;
     slope_.segment(n, n) = pinocchio::aba(model_, data_, q, v, h_, kConvention);
     slope_.segment(2 * n, n) = theta_dot;
-    slope_.segment(3 * n, n) = j_inv_.cwiseProduct(tau - d_.cwiseProduct(theta_dot) - h_);
+    if (!friction_) {
+      slope_.segment(3 * n, n) = j_inv_.cwiseProduct(tau - d_.cwiseProduct(theta_dot) - h_);
+      return;
+    }
+    for (long i = 0; i < n; ++i) {  // as fjrc_sim.friction.FrictionModel.torque writes it
+      const double w = theta_dot(i), r = w / stribeck_(i);
+      friction_torque_(i) = (coulomb_(i) + (static_(i) - coulomb_(i)) * std::exp(-(r * r))) *
+                                std::tanh(w / sign_velocity_) +
+                            viscous_(i) * w;
+    }
+    slope_.segment(3 * n, n) =
+        j_inv_.cwiseProduct(tau - d_.cwiseProduct(theta_dot) - h_ - friction_torque_);
   }
 
   size_t n_;
@@ -228,6 +272,9 @@ class FlexibleJointStep {
   Data data_;
   VectorXd k_, d_, j_inv_;
   VectorXd h_, start_, point_, slope_, sum_;
+  bool friction_ = false;
+  VectorXd coulomb_, static_, stribeck_, viscous_, friction_torque_;
+  double sign_velocity_ = 1.0;
 };
 
 
@@ -525,6 +572,12 @@ NB_MODULE(fjrc_kernel, m) {
       .def("advance", &FlexibleJointStep::advance, nb::arg("x").noconvert(), nb::arg("tau").noconvert(),
            nb::arg("duration_s"), nb::arg("substeps"),
            "Advance x = [q, v, theta, theta'] in place by duration_s with substeps RK4 steps, tau held.")
+      .def("set_friction", &FlexibleJointStep::set_friction, nb::arg("coulomb_nm"), nb::arg("static_nm"),
+           nb::arg("stribeck_velocity_rad_s"), nb::arg("viscous_nm_s_per_rad"),
+           nb::arg("sign_velocity_rad_s"),
+           "Motor-side friction (Fc + (Fs - Fc) exp(-(w / ws)^2)) tanh(w / w_eps) + Fv w per joint, "
+           "w = theta' (fjrc_sim.friction); all zero turns it off.")
+      .def_prop_ro("has_friction", &FlexibleJointStep::has_friction)
       .def("aba", &FlexibleJointStep::aba, nb::arg("q"), nb::arg("v"), nb::arg("tau"));
   nb::class_<DesiredTorque>(m, "DesiredTorque")
       .def(nb::init<const std::vector<std::string> &, const std::vector<int> &, Input<nb::shape<-1, 4, 4>>,

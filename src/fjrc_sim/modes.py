@@ -18,6 +18,17 @@ w h < 2 sqrt(2) = 2.83 on an undamped oscillation, and on such a mode it loses a
 polynomial): an added damping ratio of about ``y^5 / 144`` and a relative frequency error of
 about ``-y^4 / 120``. :func:`rk4_substeps` turns a bound on that added damping into a number of
 sub-steps.
+
+Friction's stiff pole
+---------------------
+With the motor-side friction of :mod:`fjrc_sim.friction` the motor equation gains, per axis, a
+real pole at about -(d tau_f / dw) / J: up to (Fs / w_eps) / J at theta' = 0, where the smooth
+sign is steepest (9.3e3 /s on J2 for Fs = 225 Nm, w_eps = 1e-4 rad/s, J = 242 kg m^2). RK4 is
+stable on a real pole for h |lambda| < 2.785, but a motor reverses through that steep region in
+a fraction of a step when its net torque is large, and the step must follow the friction torque
+turning over there; :func:`friction_substeps` takes the fewest sub-steps with
+h max_i(slope_i / J_i) <= :data:`RK4_FRICTION_MAX_RATE_H`. The simulator uses the larger of that
+count and the elastic one.
 """
 
 from __future__ import annotations
@@ -38,6 +49,12 @@ RK4_STABILITY_LIMIT_OMEGA_H = 2.0 * math.sqrt(2.0)
 # stays under 1 %; nearer the stability limit the damping estimate falls back to zero
 # (|R| returns to 1), which says nothing about accuracy.
 RK4_ACCURATE_OMEGA_H = 1.0
+# Bound on h max_i(slope_i / J_i) with friction. Over 1 s of torques that reverse every motor
+# through theta' = 0 several times (amplitudes from 3 Fs to 15 % of the torque limits, typical
+# friction: Fc 0.5-150 Nm, Fs = 1.5 Fc, w_eps = 1e-4 rad/s), the positions' error against 10 times
+# as many sub-steps is at most 1.2e-7 rad at 0.3, 7.6e-7 rad at 0.5 and 2e-6 rad at 1.0; 0.3 keeps
+# it well below the link encoder's 1.5e-6 rad resolution (tests/test_friction.py holds it to 1e-6).
+RK4_FRICTION_MAX_RATE_H = 0.3
 
 
 @dataclass(frozen=True)
@@ -108,6 +125,16 @@ def rk4_substeps(max_angular_frequency_rad_s: float, period_s: float, max_added_
     ):
         substeps += 1
     return substeps
+
+
+def friction_rate_per_s(max_slope_nm_s_per_rad: np.ndarray, reflected_inertia_kg_m2: np.ndarray) -> float:
+    """max_i(slope_i / J_i), 1/s: the fastest friction pole of the motor equations (0 without friction)."""
+    return float(np.max(np.asarray(max_slope_nm_s_per_rad) / np.asarray(reflected_inertia_kg_m2)))
+
+
+def friction_substeps(rate_per_s: float, period_s: float) -> int:
+    """Fewest RK4 sub-steps per ``period_s`` with h ``rate_per_s`` <= RK4_FRICTION_MAX_RATE_H (at least 1)."""
+    return max(1, math.ceil(rate_per_s * period_s / RK4_FRICTION_MAX_RATE_H))
 
 
 def format_modes(modes: ElasticModes, period_s: float | None = None, substeps: int | None = None) -> str:

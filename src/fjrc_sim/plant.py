@@ -1,7 +1,12 @@
 """The flexible-joint plant of equations (1)-(2), integrated with fixed-step RK4.
 
-    M(q) q'' + C(q, q') q' + G(q) = K (theta - q)          (1)  link side
-    J theta'' + D theta' + K (theta - q) = tau              (2)  motor side
+    M(q) q'' + C(q, q') q' + G(q) = K (theta - q)                    (1)  link side
+    J theta'' + D theta' + tau_f(theta') + K (theta - q) = tau        (2)  motor side
+
+tau_f is the motor-side friction of :mod:`fjrc_sim.friction` (Coulomb, Stribeck and viscous with
+a smooth sign), given as ``FlexibleJointPlant(..., friction=...)``; without it (None or
+:meth:`FrictionModel.none`) the term is absent and (2) is the linear J theta'' + D theta' +
+K (theta - q) = tau.
 
 Link acceleration comes from Pinocchio's ABA with the elastic torque as joint torque
 (``aba(q, q', h)`` = M^-1 (h - C q' - G)), several times cheaper than building and
@@ -35,8 +40,18 @@ times the work vector [x, tau / J, a_1 .. a_4] (the a_i: the stages' link accele
 A stage then costs one small product (its point q, v, h), one ABA call and one copy, on
 preallocated buffers, and the sub-step one more product and a copy: 10 numpy/Pinocchio
 calls per sub-step (about 60 for the textbook form). A 1 ms period of the nominal plant (3 sub-steps)
-costs about 90 us, against about 145 us for the previous, 25-call form and about 350 us
-textbook; ABA is about half of it.
+costs about 90 us, against about 145 us for a 25-call form and about 350 us textbook; ABA is
+about half of it.
+
+With friction
+-------------
+tau_f(theta') is nonlinear, so the motor equation is no longer linear in the work vector and
+the matrix form above does not hold: with non-zero friction the numpy form takes classic RK4 on
+:meth:`FlexibleJointPlant.derivative`, the textbook form's cost (it is the reference; the 1 kHz
+path is the compiled one). Friction also changes how many sub-steps RK4 needs: near
+theta' = 0 the smooth sign makes tau_f rise with slope Fs / w_eps, a fast real pole of about
+(Fs / w_eps) / J per axis on top of the elastic modes, which the sub-steps must resolve as well
+(:func:`fjrc_sim.modes.friction_substeps`, chosen by :func:`fjrc_sim.simulator.choose_substeps`).
 
 Compiled (the default, simulator parameter ``integrator_implementation: compiled``)
 -----------------------------------------------------------------------------------
@@ -44,7 +59,9 @@ The same RK4 on the same equations, the whole period in one call into C++
 (``fjrc_kernel``, built from ``kernel/`` at the repository root): Pinocchio's ABA, used
 header-only on a copy of this robot's model rebuilt from plain arrays (:func:`compiled_step`),
 and the stages written out as in :meth:`FlexibleJointPlant.derivative`. It agrees with the
-matrix form above to 4e-12 relative or better over a period (tests/test_kernel.py). Besides its
+matrix form above to 4e-12 relative or better over a period (tests/test_kernel.py); with friction
+it evaluates tau_f as :meth:`fjrc_sim.friction.FrictionModel.torque` does, in each stage, and
+agrees with the numpy RK4 to the rounding of the two (tests/test_friction.py). Besides its
 own cost, each Python or numpy call left on the 1 kHz path costs several times more in a
 realtime run than in a hot loop (caches gone cold while the process waits for the next
 period), which a single call avoids (``fjrc-bench``: ``plant_period_us_*``).
@@ -58,6 +75,7 @@ import fjrc_kernel
 import numpy as np
 import pinocchio as pin
 
+from fjrc_sim.friction import FrictionModel
 from fjrc_sim.robot import FlexibleJointRobot, model_arrays
 
 # RK4 stage offsets and weights (Butcher tableau of the classic method).
@@ -97,22 +115,32 @@ class FlexibleJointPlant:
 
     The state ``[q, v, theta, theta_dot]`` (24,) lives at the head of one preallocated work
     vector (see :meth:`advance`); :attr:`state` returns a copy as a :class:`PlantState`.
-    ``implementation`` is one of :data:`INTEGRATOR_IMPLEMENTATIONS`.
+    ``implementation`` is one of :data:`INTEGRATOR_IMPLEMENTATIONS`; ``friction`` the motor-side
+    tau_f of (2), None (or a zero model) for none.
     """
 
     def __init__(
-        self, robot: FlexibleJointRobot, state: PlantState, implementation: str = "compiled"
+        self,
+        robot: FlexibleJointRobot,
+        state: PlantState,
+        implementation: str = "compiled",
+        friction: FrictionModel | None = None,
     ) -> None:
         if implementation not in INTEGRATOR_IMPLEMENTATIONS:
             raise ValueError(
                 f"implementation must be one of {INTEGRATOR_IMPLEMENTATIONS}, got {implementation!r}"
             )
+        n = robot.model.nv
+        if friction is not None and friction.coulomb_nm.size != n:
+            raise ValueError(f"friction has {friction.coulomb_nm.size} axes, the robot {n} joints")
         self.robot = robot
         self.implementation = implementation
-        self._kernel = compiled_step(robot) if implementation == "compiled" else None
+        self.friction = FrictionModel.none(n) if friction is None else friction
+        # None when there is no friction: the plant is then the same computation as without it
+        self._friction = None if self.friction.is_zero else self.friction
+        self._kernel = compiled_step(robot, self._friction) if implementation == "compiled" else None
         self._model = robot.model
         self._data = robot.model.createData()
-        n = robot.model.nv
         self._n = n
         self._k = robot.stiffness_nm_per_rad
         self._d = robot.motor_damping_nm_s_per_rad
@@ -151,13 +179,17 @@ class FlexibleJointPlant:
 
     @classmethod
     def at_rest(
-        cls, robot: FlexibleJointRobot, q: np.ndarray, implementation: str = "compiled"
+        cls,
+        robot: FlexibleJointRobot,
+        q: np.ndarray,
+        implementation: str = "compiled",
+        friction: FrictionModel | None = None,
     ) -> FlexibleJointPlant:
         """Arm still at ``q`` with the springs wound so that K (theta - q) = G(q)."""
         q = np.asarray(q, dtype=float)
         theta = q + robot.gravity(q) / robot.stiffness_nm_per_rad
         zeros = np.zeros_like(q)
-        return cls(robot, PlantState(q.copy(), zeros.copy(), theta, zeros.copy()), implementation)
+        return cls(robot, PlantState(q.copy(), zeros.copy(), theta, zeros.copy()), implementation, friction)
 
     @property
     def state(self) -> PlantState:
@@ -185,13 +217,17 @@ class FlexibleJointPlant:
         """d/dt [q, q', theta, theta'] (24,) for motor torque ``tau`` (Nm).
 
         Written out term by term, independently of the matrix form :meth:`step` uses, so
-        reference integrations (tests) built on it cross-check that form.
+        reference integrations (tests) built on it cross-check that form; the friction torque
+        tau_f(theta') enters only when the plant has friction.
         """
         n = self._n
         q, v, theta, theta_dot = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
         h = self._k * (theta - q)
         a = pin.aba(self._model, self._data, q, v, h)
-        theta_ddot = self._j_inv * (tau - self._d * theta_dot - h)
+        if self._friction is None:
+            theta_ddot = self._j_inv * (tau - self._d * theta_dot - h)
+        else:
+            theta_ddot = self._j_inv * (tau - self._d * theta_dot - h - self._friction.torque(theta_dot))
         return np.concatenate([v, a, theta_dot, theta_ddot])
 
     def step(self, tau: np.ndarray, duration_s: float, substeps: int) -> PlantState:
@@ -206,9 +242,14 @@ class FlexibleJointPlant:
         numpy: per sub-step, for each of the four stages one product gives its point z_i
         (q, v, h) from the work vector, one ABA call its link acceleration a_i, stored into the
         work vector; one last product gives the new state: 10 numpy/Pinocchio calls per sub-step.
+        With friction the numpy form is classic RK4 on :meth:`derivative` instead (the matrix form
+        holds only for a linear motor equation, module docstring).
         """
         if self._kernel is not None:
             self._kernel.advance(self._x, tau, duration_s, substeps)
+            return
+        if self._friction is not None:
+            self._advance_on_derivative(tau, duration_s, substeps)
             return
         step_s = duration_s / substeps
         if step_s != self._step_s:
@@ -225,6 +266,22 @@ class FlexibleJointPlant:
                 acceleration[:] = aba(model, data, q, v, h)
             dot(result, w, out=next_x)
             x[:] = next_x
+
+    def _advance_on_derivative(self, tau: np.ndarray, duration_s: float, substeps: int) -> None:
+        """Classic RK4 on :meth:`derivative`, the stages combined in the compiled kernel's order."""
+        step_s = duration_s / substeps
+        x, derivative = self._x, self.derivative
+        for _ in range(substeps):
+            start = x.copy()
+            k = derivative(start, tau)
+            total = k.copy()
+            k = derivative(start + (0.5 * step_s) * k, tau)
+            total += 2.0 * k
+            k = derivative(start + (0.5 * step_s) * k, tau)
+            total += 2.0 * k
+            k = derivative(start + step_s * k, tau)
+            total += k
+            x[:] = start + (step_s / 6.0) * total
 
     def _stage_matrices(self, step_s: float) -> None:
         """RK4 as linear maps of the work vector w = [x, u, a_1 .. a_4] for sub-step ``step_s``.
@@ -264,13 +321,18 @@ class FlexibleJointPlant:
         return float(kinetic + potential + motor + spring)
 
 
-def compiled_step(robot: FlexibleJointRobot) -> fjrc_kernel.FlexibleJointStep:
+def compiled_step(
+    robot: FlexibleJointRobot, friction: FrictionModel | None = None
+) -> fjrc_kernel.FlexibleJointStep:
     """The compiled period of ``robot``: its Pinocchio model as plain arrays
-    (``fjrc_sim.robot.model_arrays``) with K, D and 1 / J."""
-    return fjrc_kernel.FlexibleJointStep(
+    (``fjrc_sim.robot.model_arrays``) with K, D and 1 / J, and ``friction`` if it is not zero."""
+    step = fjrc_kernel.FlexibleJointStep(
         **model_arrays(robot.model),
         stiffness_nm_per_rad=robot.stiffness_nm_per_rad,
         motor_damping_nm_s_per_rad=robot.motor_damping_nm_s_per_rad,
         inverse_inertia_per_kg_m2=1.0 / robot.reflected_inertia_kg_m2,
     )
+    if friction is not None and not friction.is_zero:
+        step.set_friction(**friction.kernel_arguments())
+    return step
 

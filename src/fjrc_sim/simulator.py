@@ -43,8 +43,12 @@ from fjrc_msgs_bridge.parameters import (
     config_dir,
     load_parameter_files,
 )
+from fjrc_sim.friction import FrictionModel
 from fjrc_sim.modes import (
     RK4_ACCURATE_OMEGA_H,
+    RK4_FRICTION_MAX_RATE_H,
+    friction_rate_per_s,
+    friction_substeps,
     highest_angular_frequency,
     rk4_added_damping_ratio,
     rk4_substeps,
@@ -102,6 +106,7 @@ class SimulatorConfig:
     auto_substeps_max_damping_ratio: float  # bound on the damping RK4 may add (auto only)
     initial_q_rad: np.ndarray  # (6,)
     plant: PlantScaling
+    friction: FrictionModel  # motor-side friction of the true plant (friction.*), fjrc_sim.friction
     command_timeout_s: float  # realtime: hold after this long without a command (wall time)
     hold: HoldGains
     duration_s: float  # stop at this sim time; 0 = run forever
@@ -146,6 +151,7 @@ class SimulatorConfig:
                 stiffness_scale=read.vector("plant.stiffness_scale", N_JOINTS, positive=True),
                 damping_scale=read.vector("plant.damping_scale", N_JOINTS, non_negative=True),
             ),
+            friction=FrictionModel.from_parameters(read, N_JOINTS),
             command_timeout_s=read.number("command_timeout_s", positive=True),
             hold=HoldGains(
                 bandwidth_hz=read.number("hold.bandwidth_hz", positive=True),
@@ -183,44 +189,70 @@ def build_plant_robot(description: RobotDescription, scaling: PlantScaling) -> F
 
 @dataclass(frozen=True)
 class IntegratorChoice:
-    """Sub-steps per control period and what they mean for the stiffest mode."""
+    """Sub-steps per control period and what they mean for the stiffest mode (and friction's pole)."""
 
     substeps: int
     max_angular_frequency_rad_s: float  # over the initial pose and the sampled poses
     omega_h: float  # w_max * sub-step, rad
     added_damping_ratio: float  # RK4's on the stiffest mode
+    friction_rate_per_s: float = 0.0  # max_i(slope_i / J_i) of the friction, 0 without (fjrc_sim.modes)
+    friction_decides: bool = False  # the friction rule asked for more sub-steps than the elastic one
 
     def summary(self, period_s: float) -> str:
-        return (
+        text = (
             f"RK4, {self.substeps} sub-steps of {period_s / self.substeps * 1e6:.1f} us per "
             f"{period_s * 1e3:g} ms period; stiffest mode {self.max_angular_frequency_rad_s:.0f} rad/s "
             f"({self.max_angular_frequency_rad_s / (2 * math.pi):.0f} Hz): w h = {self.omega_h:.3f}, "
             f"RK4 adds a damping ratio of {self.added_damping_ratio:.1e}"
         )
+        if self.friction_decides:
+            rate_h = self.friction_rate_per_s * period_s / self.substeps
+            text += (
+                f"; friction decides: its stiffest pole {self.friction_rate_per_s:.0f} /s "
+                f"(Fs / (w_eps J)) gives h x rate = {rate_h:.3f} <= {RK4_FRICTION_MAX_RATE_H}"
+            )
+        return text
 
 
 def choose_substeps(robot: FlexibleJointRobot, config: SimulatorConfig) -> IntegratorChoice:
-    """Sub-steps from the stiffest free elastic mode of the plant actually simulated.
+    """Sub-steps from the stiffest free elastic mode of the plant actually simulated and, with
+    friction, from its stiffest friction pole.
 
     ``substeps: 0`` takes the fewest with w_max h <= 1 and an added damping ratio at most
-    ``auto_substeps_max_damping_ratio``; an explicit count is accepted if w_max h <= 1.
+    ``auto_substeps_max_damping_ratio``, or more if friction needs h max_i(slope_i / J_i) <=
+    RK4_FRICTION_MAX_RATE_H (:func:`fjrc_sim.modes.friction_substeps`); an explicit count is
+    accepted if it meets w_max h <= 1 and the friction rule.
     """
     poses = [config.initial_q_rad] + sample_poses(robot, POSES_FOR_STIFFEST_MODE)
     w_max = highest_angular_frequency(robot, poses)
+    period = config.control_period_s
+    rate, friction_needed = 0.0, 1
+    if not config.friction.is_zero:
+        rate = friction_rate_per_s(config.friction.max_slope_nm_s_per_rad, robot.reflected_inertia_kg_m2)
+        friction_needed = friction_substeps(rate, period)
     if config.substeps == 0:
-        substeps = rk4_substeps(w_max, config.control_period_s, config.auto_substeps_max_damping_ratio)
+        elastic = rk4_substeps(w_max, period, config.auto_substeps_max_damping_ratio)
+        substeps = max(elastic, friction_needed)
     else:
-        substeps = config.substeps
-        omega_h = w_max * config.control_period_s / substeps
+        elastic = substeps = config.substeps
+        omega_h = w_max * period / substeps
         if omega_h > RK4_ACCURATE_OMEGA_H:
-            needed = math.ceil(w_max * config.control_period_s / RK4_ACCURATE_OMEGA_H)
+            needed = max(math.ceil(w_max * period / RK4_ACCURATE_OMEGA_H), friction_needed)
             raise ParameterError(
                 f"'substeps': {substeps} sub-steps give w_max h = {omega_h:.2f} on this plant's stiffest "
                 f"mode ({w_max:.0f} rad/s), above {RK4_ACCURATE_OMEGA_H}: use at least {needed}, "
                 "or 0 to choose"
             )
-    omega_h = w_max * config.control_period_s / substeps
-    return IntegratorChoice(substeps, w_max, omega_h, float(rk4_added_damping_ratio(omega_h)))
+        if substeps < friction_needed:
+            raise ParameterError(
+                f"'substeps': {substeps} sub-steps give h x rate = {rate * period / substeps:.2f} on this "
+                f"plant's stiffest friction pole ({rate:.0f} /s, Fs / (w_eps J)), above "
+                f"{RK4_FRICTION_MAX_RATE_H}: use at least {friction_needed}, or 0 to choose"
+            )
+    omega_h = w_max * period / substeps
+    return IntegratorChoice(
+        substeps, w_max, omega_h, float(rk4_added_damping_ratio(omega_h)), rate, friction_needed > elastic
+    )
 
 
 class Simulator:
@@ -234,7 +266,9 @@ class Simulator:
         if np.any(q0 < low) or np.any(q0 > high):
             raise ParameterError(f"'initial_q_rad' {q0.tolist()} is outside the joint limits {low} .. {high}")
         self.integrator = choose_substeps(self.robot, config)
-        self.plant = FlexibleJointPlant.at_rest(self.robot, q0, config.integrator_implementation)
+        self.plant = FlexibleJointPlant.at_rest(
+            self.robot, q0, config.integrator_implementation, config.friction
+        )
         self._period_ns = config.control_period_ns  # a property that rounds: read once
         self._period_s = self._period_ns * 1e-9
         self._torque_limit = description.drives.torque_limit_nm.copy()
