@@ -58,3 +58,22 @@ fjrc_sim:
     # s, > 0 (wall time), lockstep mode: a state no command answered for this long is published again
     lockstep_republish_period_s: 0.1
     diagnostics_period_s: 1.0  # s, > 0: period of the counters on /diagnostics
+    # whole control periods, >= 0: the command computed from the state at period k is applied
+    # during period k + this (the drives apply G(initial_q_rad) until the first one comes out);
+    # 0 = the period right after the state it answers (simulator.py docstring)
+    actuation_delay_periods: 0
+    sensors:
+      # what the drives report on /joint_states and /motor_states (src/fjrc_sim/sensors.py); the
+      # true state goes to /sim/true_joint_states and /sim/true_motor_states. Defaults: exact.
+      # counts per motor revolution, integer >= 0, at the motor shaft (one count moves theta by
+      # 2 pi / (counts x robot.drives.gear_ratio)); 0 = exact
+      motor_encoder_counts_per_rev: 0
+      link_encoder_counts_per_rev: 0   # counts per link revolution, integer >= 0; 0 = exact
+      # counts rms, >= 0: Gaussian noise added before rounding to whole counts; > 0 needs both
+      # encoders quantized (counts > 0)
+      noise_rms_counts: 0.0
+      noise_seed: 0                    # integer >= 0, seeds numpy.random.default_rng for the noise
+      # exact: the plant's velocities; drive_estimate: backward difference of each encoder's
+      # positions over control_period_s through a first-order low-pass at velocity_cutoff_hz
+      velocity: exact
+      velocity_cutoff_hz: 250.0        # Hz, > 0, drive_estimate only

@@ -2,11 +2,13 @@
 
 Subscribes ``/effort_controller/commands`` (6 motor torques); publishes ``/clock`` (every
 ``clock_period_s`` of sim time and with every re-published state, before the state of that
-instant), ``/joint_states`` (link
-side: q, q', elastic torque h) and ``/motor_states`` (motor side: theta, theta', applied
-torque), all stamped in simulated time, and its counters on
-``/diagnostics``. The simulator is the clock source: it runs on wall time itself and refuses
-``use_sim_time: true``.
+instant), ``/joint_states`` (link side: q, q', elastic torque h = K (theta - q)) and
+``/motor_states`` (motor side: theta, theta', applied torque) as the drives measure them
+(``Simulator.measured_vector``, ``sensors.*``: h from the measured positions), the same two for
+the true state on ``/sim/true_joint_states`` and ``/sim/true_motor_states`` (for measurement
+and recording only: no controller subscribes them; equal to the measured ones with exact
+sensors), all stamped in simulated time, and its counters on ``/diagnostics``. The simulator
+is the clock source: it runs on wall time itself and refuses ``use_sim_time: true``.
 
 - ``mode: lockstep``: the initial state is published at start; each accepted command advances
   one control period and the new state is published. Whenever a whole
@@ -82,6 +84,10 @@ from fjrc_sim.simulator import (
 PARAMETER_FILES = ["simulator.yaml"]
 PUBLISHER_DEPTH = 10_000  # states kept for slow subscribers (the recorder): 10 s at 1 kHz, ~3 MB a topic
 COMMAND_TOPIC = "/effort_controller/commands"
+JOINT_STATES_TOPIC = "/joint_states"  # measured link side
+MOTOR_STATES_TOPIC = "/motor_states"  # measured motor side
+TRUE_JOINT_STATES_TOPIC = "/sim/true_joint_states"  # true link side, same layout
+TRUE_MOTOR_STATES_TOPIC = "/sim/true_motor_states"  # true motor side, same layout
 
 
 class RealtimeLoopStats:
@@ -210,8 +216,10 @@ class SimulatorNode(Node):
         # restart of this node) still gets what was sent before; volatile ones (the controller) do not.
         outputs = QoSProfile(depth=PUBLISHER_DEPTH, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._clock_pub = self.create_publisher(Clock, "/clock", outputs)
-        self._link_pub = self.create_publisher(JointState, "/joint_states", outputs)
-        self._motor_pub = self.create_publisher(JointState, "/motor_states", outputs)
+        self._link_pub = self.create_publisher(JointState, JOINT_STATES_TOPIC, outputs)
+        self._motor_pub = self.create_publisher(JointState, MOTOR_STATES_TOPIC, outputs)
+        self._true_link_pub = self.create_publisher(JointState, TRUE_JOINT_STATES_TOPIC, outputs)
+        self._true_motor_pub = self.create_publisher(JointState, TRUE_MOTOR_STATES_TOPIC, outputs)
         # volatile like every node's: a recorder that subscribed transient-local would be
         # incompatible with the other nodes' /diagnostics publishers
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos)
@@ -247,7 +255,8 @@ class SimulatorNode(Node):
             f"payload {scaling.payload_mass_kg:g} kg, its centre of mass moved by "
             f"{scaling.payload_com_offset_m.tolist()} m, "
             f"stiffness x{scaling.stiffness_scale.tolist()}, damping x{scaling.damping_scale.tolist()}; "
-            f"{self.sim.integrator.summary(self.config.control_period_s)}"
+            f"{self.sim.integrator.summary(self.config.control_period_s)}; "
+            f"{self.config.sensors.summary()}, actuation delay {self.config.actuation_delay_periods} periods"
         )
         self._started_wall_s = time.monotonic()
         self._publish_state()
@@ -321,10 +330,7 @@ class SimulatorNode(Node):
     # -- publishing -------------------------------------------------------------------
     def _publish_state(self, republished: bool = False) -> None:
         stamp = self.sim.time_ns
-        x = self.sim.plant.state_vector
-        n = N_JOINTS
-        q, theta = x[:n], x[2 * n : 3 * n]
-        elastic = self._stiffness * (theta - q)
+        n, k, applied = N_JOINTS, self._stiffness, self.sim.applied_torque
         if self.realtime_stats is not None:
             self.realtime_stats.published(stamp, time.monotonic())
         # the first state of each clock period, and every re-published one: a stalled loop says
@@ -332,8 +338,14 @@ class SimulatorNode(Node):
         if stamp >= self._next_clock_ns or republished:
             self._next_clock_ns = stamp + self._clock_period_ns
             self._clock_pub.publish(self._clock_msg.fill(stamp))
-        self._link_pub.publish(self._link_msg.fill(stamp, q, x[n : 2 * n], elastic))
-        self._motor_pub.publish(self._motor_msg.fill(stamp, theta, x[3 * n :], self.sim.applied_torque))
+        # measured first (the controller waits for it), then the true state; each fill is a copy
+        for x, link_pub, motor_pub in (
+            (self.sim.measured_vector, self._link_pub, self._motor_pub),
+            (self.sim.plant.state_vector, self._true_link_pub, self._true_motor_pub),
+        ):
+            q, theta = x[:n], x[2 * n : 3 * n]
+            link_pub.publish(self._link_msg.fill(stamp, q, x[n : 2 * n], k * (theta - q)))
+            motor_pub.publish(self._motor_msg.fill(stamp, theta, x[3 * n :], applied))
 
     def counters(self) -> dict[str, int | float]:
         """Everything the node counts, as published on /diagnostics."""

@@ -24,12 +24,28 @@ multiple of the torque limits for the elastic torque): the robot's plausibility 
 numbers every node's state decoder uses. A failing step is not committed:
 :class:`SimulationDiverged` is raised with the reason, and the simulator keeps the last
 good state and refuses to advance further.
+
+Sensors (``sensors.*``, :mod:`fjrc_sim.sensors`): :attr:`Simulator.measured_vector` is the
+state as the drives report it (encoder counts, velocity estimates), read once at construction
+and once after each committed period; with exact sensors (the default) it equals the plant's
+state. The motor hold acts on it (a drive's own encoders); divergence is checked on the true
+state.
+
+Actuation delay (``actuation_delay_periods`` = d, default 0): the command given to
+:meth:`Simulator.advance` for period k is applied during period k + d, through a FIFO of d
+commands. It starts full of the torque the drives apply at start (G(q0)), so the first d
+periods apply that. In realtime mode a hold period bypasses the FIFO (the drive's own loop);
+the first command after a hold refills it with the torque the drives last applied, so a
+resumed command stream again reaches the plant d periods after its first command.
+:attr:`Simulator.applied_torque` is what the drives applied over the last period (the command
+that came out of the FIFO, saturated); saturation is counted on it.
 """
 
 from __future__ import annotations
 
 import math
 import os
+from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -52,6 +68,7 @@ from fjrc_sim.modes import (
 )
 from fjrc_sim.plant import INTEGRATOR_IMPLEMENTATIONS, FlexibleJointPlant, PlantState
 from fjrc_sim.robot import N_JOINTS, FlexibleJointRobot, RobotDescription
+from fjrc_sim.sensors import Sensors, SensorSettings
 
 NODE_NAME = "fjrc_sim"
 MODES = ("lockstep", "realtime")
@@ -109,6 +126,8 @@ class SimulatorConfig:
     diagnostics_period_s: float  # sim time between /diagnostics messages
     clock_period_s: float  # sim time between /clock messages, a whole number of control periods
     realtime_thread_priority: int  # realtime mode: SCHED_FIFO priority of the node's threads, 0 = none
+    sensors: SensorSettings  # what the drives report (fjrc_sim.sensors); exact by default
+    actuation_delay_periods: int  # a command is applied this many periods after it is given
 
     @property
     def control_period_ns(self) -> int:
@@ -156,6 +175,8 @@ class SimulatorConfig:
             diagnostics_period_s=read.number("diagnostics_period_s", positive=True),
             clock_period_s=clock_period,
             realtime_thread_priority=read.integer("realtime_thread_priority", minimum=0, maximum=99),
+            sensors=SensorSettings.from_parameters(read),
+            actuation_delay_periods=read.integer("actuation_delay_periods", 0, minimum=0),
         )
 
 
@@ -260,6 +281,13 @@ class Simulator:
         self._command_time_s = -math.inf
         self._hold_theta: np.ndarray | None = None
         self._diverged: str | None = None
+        # the drives' readings (module docstring); exact sensors read the plant's state itself
+        gear_ratio = description.drives.gear_ratio
+        self.sensors = Sensors(config.sensors, gear_ratio, self._period_s, self.plant.state_vector)
+        self._exact_sensors = self.sensors.is_exact
+        # actuation delay: the commands given but not yet applied, oldest first
+        self._delay = config.actuation_delay_periods
+        self._pending: deque[np.ndarray] = deque(self.applied_torque.copy() for _ in range(self._delay))
 
     @classmethod
     def from_files(
@@ -292,6 +320,17 @@ class Simulator:
         return self.plant.state
 
     @property
+    def measured_vector(self) -> np.ndarray:
+        """Read-only (24,) [q, q', theta, theta'] as the drives report the current state (module
+        docstring): with exact sensors the plant's ``state_vector`` itself."""
+        return self.plant.state_vector if self._exact_sensors else self.sensors.reading
+
+    @property
+    def pending_commands(self) -> tuple[np.ndarray, ...]:
+        """The commands given but not yet applied (actuation delay), oldest first: copies."""
+        return tuple(command.copy() for command in self._pending)
+
+    @property
     def divergence_bounds(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """``{quantity: (low, high)}``, each (6,), over :data:`CHECKED_QUANTITIES`: a step that
         leaves them is refused (module docstring)."""
@@ -302,9 +341,18 @@ class Simulator:
 
     # -- stepping ---------------------------------------------------------------------
     def advance(self, command: np.ndarray) -> None:
-        """One control period with motor torques ``command`` (6,), Nm, saturated per joint."""
+        """One control period: ``command`` (6,), Nm, goes into the actuation delay's FIFO and the
+        one that comes out (``command`` itself without delay) is applied, saturated per joint."""
+        resumed = self._hold_theta is not None
         self._hold_theta = None
-        self._integrate(command)
+        if not self._delay:
+            self._integrate(command)
+            return
+        if resumed:  # the drives held: the resumed stream starts behind what they applied last
+            self._pending = deque(self.applied_torque.copy() for _ in range(self._delay))
+        self._integrate(self._pending[0])
+        self._pending.popleft()
+        self._pending.append(np.array(command, dtype=float))
 
     def submit(self, command: np.ndarray, now_s: float) -> None:
         """Realtime mode: a new command (6,), Nm, received at wall time ``now_s``."""
@@ -320,18 +368,19 @@ class Simulator:
         if self._hold_theta is None:
             if self._command is not None:
                 self.command_timeouts += 1
-            self._hold_theta = self.plant.state_vector[2 * N_JOINTS : 3 * N_JOINTS].copy()
+            self._hold_theta = self.measured_vector[2 * N_JOINTS : 3 * N_JOINTS].copy()
         self.hold_periods += 1
         self._integrate(self.hold_torque())
 
     def hold_torque(self) -> np.ndarray:
-        """tau_hold of the module docstring at the current state (before saturation), Nm."""
-        s = self.plant.state
-        target = s.theta if self._hold_theta is None else self._hold_theta
+        """tau_hold of the module docstring at the measured state (before saturation), Nm."""
+        x, n = self.measured_vector, N_JOINTS
+        q, theta, theta_dot = x[:n], x[2 * n : 3 * n], x[3 * n :]
+        target = theta if self._hold_theta is None else self._hold_theta
         return (
-            self.robot.gravity(s.q)
-            + self._hold_stiffness * (target - s.theta)
-            - self._hold_damping * s.theta_dot
+            self.robot.gravity(q)
+            + self._hold_stiffness * (target - theta)
+            - self._hold_damping * theta_dot
         )
 
     def _integrate(self, torque: np.ndarray) -> None:
@@ -351,6 +400,8 @@ class Simulator:
             raise SimulationDiverged(self._diverged)
         self.applied_torque = clipped
         self.step_count += 1
+        if not self._exact_sensors:
+            self.sensors.measure(self.plant.state_vector)
 
     # -- divergence ---------------------------------------------------------------------
     def _divergence_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
