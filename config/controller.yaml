@@ -47,6 +47,15 @@ fjrc_controller:
 
     # rad s, > 0: |Int(e)| clamp per joint (anti-windup); the scenarios need at most 4e-4 rad s
     integral_limit_rad_s: 0.005
+    # The controller's model of the drives' friction (the simulator's friction.* formula, its own
+    # values), added at the reference's velocity while tracking, for every law (supervisor.py). All 0
+    # (the default): none. Each one number or a list of 6, link-side units.
+    friction_compensation:
+      coulomb_nm: 0.0                # Nm, >= 0
+      static_nm: 0.0                 # Nm, >= coulomb_nm
+      stribeck_velocity_rad_s: 0.05  # rad/s, > 0
+      viscous_nm_s_per_rad: 0.0      # Nm s/rad, >= 0
+      sign_velocity_rad_s: 0.001     # rad/s, > 0: width of the smooth sign tanh(w / this), one number
 
     ct_hinf:
       # 1/s and 1/s^2, > 0: e'' + L1 e' + L2 e = 0 on s = 0 (here a critically damped 30 rad/s pair)

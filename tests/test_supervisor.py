@@ -11,6 +11,7 @@ from support.tolerances import DESIRED_TORQUE_ROUNDINGS, gamma, rigid_body_magni
 from fjrc_controller.control.supervisor import Mode, Supervisor, SupervisorConfig
 from fjrc_controller.trajectory.reference import SplineReference
 from fjrc_msgs_bridge.parameters import ParameterError, ParameterReader
+from fjrc_sim.friction import FrictionModel
 from fjrc_sim.plant import FlexibleJointPlant
 
 Q0 = np.array([0.0, 0.3, -0.3, 0.0, -1.2, 0.0])
@@ -396,3 +397,48 @@ def test_a_law_that_runs_away_is_stopped_and_the_arm_held():
     assert np.abs(held[0] - q0).max() <= configured.max_tracking_error_rad + 0.005
     assert np.abs(held - held[0]).max() < 0.02
     assert np.abs(simulator.state.v).max() < 1e-3
+
+
+def test_friction_compensation_adds_the_model_at_the_reference_velocity_while_tracking(nominal_robot):
+    """The controller's friction model at q_d' is added to the law's torque while tracking (and shown
+    as tau_friction), not in the hold; none configured adds nothing (the same torque, bit for bit)."""
+    model = FrictionModel(
+        coulomb_nm=np.array([30.0, 150.0, 75.0, 3.0, 3.0, 0.5]),
+        static_nm=np.array([45.0, 225.0, 112.5, 4.5, 4.5, 0.75]),
+        stribeck_velocity_rad_s=np.full(6, 0.05),
+        viscous_nm_s_per_rad=np.full(6, 2.0),
+        sign_velocity_rad_s=1e-3,
+    )
+    zeros = np.zeros(6)
+    with_model = Supervisor(config(friction_compensation=model), RecordingLaw(), nominal_robot)
+    without = Supervisor(config(), RecordingLaw(), nominal_robot)
+    held = with_model.update(0.0, Q0, zeros, Q0, zeros, 0.0)
+    assert held.mode is Mode.HOLD_NO_REFERENCE
+    np.testing.assert_array_equal(held.tau, without.update(0.0, Q0, zeros, Q0, zeros, 0.0).tau)
+    for supervisor in (with_model, without):
+        supervisor.set_reference(2.0, reference())
+    t = 2.3  # the reference moves: q_d' != 0 on every joint
+    ref = reference().sample(0.3)
+    assert np.all(np.abs(ref.qd) > 0.01)
+    compensated = with_model.update(t, ref.q, zeros, ref.q, zeros, t)
+    plain = without.update(t, ref.q, zeros, ref.q, zeros, t)
+    np.testing.assert_array_equal(plain.tau, np.full(6, 7.0))
+    assert "tau_friction" not in plain.internals
+    qd = with_model.law.samples[-1][1].qd  # the reference as the supervisor sampled it
+    np.testing.assert_array_equal(compensated.internals["tau_friction"], model.torque(qd))
+    np.testing.assert_array_equal(compensated.tau, 7.0 + model.torque(qd))
+    assert np.all(np.sign(compensated.tau - 7.0) == np.sign(ref.qd))
+
+
+def test_a_bad_friction_compensation_is_named():
+    params = {
+        "control_period_s": 1e-3,
+        "watchdog.stale_after_periods": 5,
+        "watchdog.max_tracking_error_rad": 0.05,
+        "hold.stiffness_nm_per_rad": 1.0,
+        "hold.damping_nm_s_per_rad": 1.0,
+        "friction_compensation.coulomb_nm": 10.0,
+        "friction_compensation.static_nm": 5.0,
+    }
+    with pytest.raises(ParameterError, match="friction_compensation.static_nm"):
+        SupervisorConfig.from_parameters(ParameterReader(params, "fjrc_controller"))

@@ -92,10 +92,11 @@ class FrictionModel:
         return cls(zeros, zeros, stribeck, zeros, DEFAULT_SIGN_VELOCITY_RAD_S)
 
     @classmethod
-    def from_parameters(cls, read: ParameterReader, n: int) -> FrictionModel:
-        """The ``friction.*`` parameters (each one number or a list of ``n``; ``sign_velocity_rad_s``
-        one number), defaults: no friction. A value out of range is a ParameterError naming its key."""
-        key = {name: PARAMETER_PREFIX + name for name in _RANGES}
+    def from_parameters(cls, read: ParameterReader, n: int, prefix: str = PARAMETER_PREFIX) -> FrictionModel:
+        """The ``friction.*`` parameters (or those under another ``prefix``, e.g. the controller's
+        ``friction_compensation.``; each one number or a list of ``n``; ``sign_velocity_rad_s`` one
+        number), defaults: no friction. A value out of range is a ParameterError naming its key."""
+        key = {name: prefix + name for name in _RANGES}
         coulomb = read.vector(key["coulomb_nm"], n, default=[0.0] * n, non_negative=True)
         static = read.vector(key["static_nm"], n, default=[0.0] * n, non_negative=True)
         stribeck = read.vector(

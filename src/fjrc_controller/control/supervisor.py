@@ -27,6 +27,13 @@ from an arm that is where the reference is. For the same reason a new reference 
 while tracking and is that far from the arm now is refused, and tracking goes on (a controller
 restarted mid-run says ready again, and the trajectory node answers with a new start).
 
+Friction compensation (``friction_compensation.*``, off by default): while tracking, the torque of
+the controller's own model of the drives' friction (:class:`fjrc_sim.friction.FrictionModel`, the
+simulator's formula with the controller's parameters, which are not the plant's) at the reference's
+velocity is added to the law's torque, for every law alike (internals ``tau_friction``). Feedforward
+on the reference, not on the measured velocity: the estimate's noise and lag never reach it, and at a
+reversal it changes sign when the reference does.
+
 Tracking-error stop: while tracking, a joint more than ``watchdog.max_tracking_error_rad`` from
 its reference (|q_ref - q|) means the law has lost the path (a slow run-away inside the
 simulator's divergence bounds, say): the supervisor switches to the hold
@@ -47,6 +54,7 @@ from fjrc_controller.control.desired_torque import DesiredTorqueModel, DesiredTo
 from fjrc_controller.control.laws import ControlLaw
 from fjrc_controller.trajectory.reference import SplineReference
 from fjrc_msgs_bridge.parameters import ParameterError, ParameterReader
+from fjrc_sim.friction import FrictionModel
 from fjrc_sim.robot import FlexibleJointRobot
 
 # The node's default for watchdog.max_start_error_rad: 20x the configured hold's own sag in the
@@ -76,6 +84,8 @@ class SupervisorConfig:
     hold_damping_nm_s_per_rad: np.ndarray
     max_start_error_rad: float = math.inf  # built directly: no guard unless asked for
     max_tracking_error_rad: float = math.inf  # built directly: no tracking-error stop unless asked for
+    # the controller's nominal model of the drives' friction, added while tracking (module docstring)
+    friction_compensation: FrictionModel = field(default_factory=FrictionModel.none)
 
     @classmethod
     def from_parameters(cls, read: ParameterReader, n_joints: int = 6) -> "SupervisorConfig":
@@ -88,6 +98,7 @@ class SupervisorConfig:
                 "watchdog.max_start_error_rad", default=DEFAULT_MAX_START_ERROR_RAD, positive=True
             ),
             max_tracking_error_rad=read.number("watchdog.max_tracking_error_rad", positive=True),
+            friction_compensation=FrictionModel.from_parameters(read, n_joints, "friction_compensation."),
         )
         if config.max_start_error_rad > config.max_tracking_error_rad:
             # tracking would start from an error that stops it on the next tick
@@ -131,6 +142,7 @@ class Supervisor:
         # read every tick: looked up once
         self._period_s = config.control_period_s
         self._stale_after_s = config.stale_after_periods * config.control_period_s
+        self._friction = None if config.friction_compensation.is_zero else config.friction_compensation
 
     @property
     def has_reference(self) -> bool:
@@ -235,6 +247,10 @@ class Supervisor:
         else:
             desired = self._desired_table.at(t_ref)
             tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, self._period_s, desired=desired)
+        if self._friction is not None:
+            compensation = self._friction.torque(ref.qd)
+            tau = tau + compensation
+            internals = {**internals, "tau_friction": compensation}
         return TickResult(tau, Mode.TRACKING, internals, event)
 
     def hold_after_fault(self, q: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray) -> TickResult:

@@ -28,6 +28,11 @@ time 0 at sim time ``start_s`` (``fjrc-run``: the first state answered, then its
   until it is older than the simulator's ``command_timeout_s``, then the drives hold
   (``command_timeouts``). Before the first command arrives the drives hold (no timeout).
 
+The supervisor is fed what the simulator's drives report (``Simulator.measured_vector``: the
+encoders' counts and the drives' velocity estimates, ``fjrc_sim.sensors``), as the controller node is
+fed /joint_states and /motor_states; the state rows, and every error computed from them, are the true
+plant state (/sim/true_joint_states in a bag). With exact sensors the two are the same numbers.
+
 The record (:class:`LoopRun`) is laid out as a bag of the run: state rows 0..N (the initial state,
 then the state after each of the N periods run) and period rows 0..N-1 (the command computed
 from state row k, the torque the drives applied over period k, the supervisor's mode, the law's
@@ -180,6 +185,7 @@ class LoopRun:
     v: np.ndarray
     theta: np.ndarray  # (N+1, 6) motor position, rad
     theta_dot: np.ndarray
+    measured: np.ndarray  # (N+1, 24) [q, q', theta, theta'] as the drives reported them: the supervisor's input
     q_ref: np.ndarray  # (N+1, 6) the reference at each state's time (held before its start, after its end)
     qd_ref: np.ndarray
     qdd_ref: np.ndarray
@@ -256,6 +262,7 @@ class ClosedLoop:
         ticks = round(options.duration_s / period_s)
         delay, arrives_s, start_s = options.delay_periods, options.arrives_s, options.start_s
         states = np.empty((ticks + 1, 4 * n))
+        measured = np.empty((ticks + 1, 4 * n))
         times = np.empty(ticks + 1)
         commanded = np.empty((ticks, n))
         applied = np.empty((ticks, n))
@@ -278,9 +285,11 @@ class ClosedLoop:
         states[0] = plant.state_vector
         times[0] = t
         done = 0
+        measured[0] = sim.measured_vector
         for k in range(ticks):
             x = states[k]
-            q, v, theta, theta_dot = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
+            reading = measured[k]  # what the drives report: the law's input (the true state x is measured)
+            q, v, theta, theta_dot = (reading[i * n : (i + 1) * n] for i in range(4))
             if not has_reference and t >= arrives_s:
                 supervisor.set_reference(start_s, reference)
                 has_reference = True
@@ -319,6 +328,7 @@ class ClosedLoop:
             drive_hold[k] = sim.hold_periods != holds_before
             t = sim.time_s
             states[k + 1] = plant.state_vector
+            measured[k + 1] = sim.measured_vector
             times[k + 1] = t
             done = k + 1
         rows = slice(0, done + 1)
@@ -328,6 +338,7 @@ class ClosedLoop:
             v=states[rows, n : 2 * n],
             theta=states[rows, 2 * n : 3 * n],
             theta_dot=states[rows, 3 * n :],
+            measured=measured[rows],
             tau_commanded=commanded[:done],
             tau_applied=applied[:done],
             mode=modes[:done],
