@@ -50,6 +50,9 @@ fjrc_controller:
     # The controller's model of the drives' friction (the simulator's friction.* formula, its own
     # values), added at the reference's velocity while tracking, for every law (supervisor.py). All 0
     # (the default): none. Each one number or a list of 6, link-side units.
+    # Hz, >= 0: first-order low-pass on the measured link velocity before the law (supervisor.py);
+    # 0 = none, the law gets the velocity as the drives report it
+    link_velocity_cutoff_hz: 0.0
     friction_compensation:
       coulomb_nm: 0.0                # Nm, >= 0
       static_nm: 0.0                 # Nm, >= coulomb_nm

@@ -134,9 +134,12 @@ def controller_section(gains: ControllerGains, law: str) -> dict:
 class Evaluator:
     """Worst-case pole figures of one law's linearised loop over plants and configurations."""
 
-    def __init__(self, law, nominal, plants, configurations, period_s, delay, cutoff, p, r) -> None:
+    def __init__(
+        self, law, nominal, plants, configurations, period_s, delay, cutoff, link_cutoff, p, r
+    ) -> None:
         self.law, self.nominal, self.plants, self.configurations = law, nominal, plants, configurations
         self.period_s, self.delay, self.cutoff, self.p, self.r = period_s, delay, cutoff, p, r
+        self.link_cutoff = link_cutoff
 
     def poles(self, gains: ControllerGains) -> tuple[np.ndarray, np.ndarray]:
         """Per axis, over every plant and configuration: the largest pole radius and the smallest
@@ -146,7 +149,9 @@ class Evaluator:
         radius, damping = np.zeros(n), np.full(n, DAMPING_CAP)
         for plant, q in itertools.product(self.plants, self.configurations):
             feedback = law_feedback(self.law, gains, self.nominal, q, self.p, self.r)
-            matrix = closed_loop(plant, feedback, q, self.period_s, 1.0, self.delay, self.cutoff)
+            matrix = closed_loop(
+                plant, feedback, q, self.period_s, 1.0, self.delay, self.cutoff, self.link_cutoff
+            )
             z, vectors = np.linalg.eig(matrix)
             keep = np.abs(z) > 1e-9  # the delay and filter states' poles at 0
             z, vectors = z[keep], vectors[:, keep]
@@ -204,6 +209,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenarios", nargs="+", default=available_scenarios())
     parser.add_argument("--delay-periods", type=int, default=1)
     parser.add_argument("--velocity-cutoff-hz", type=float, default=500.0, help="0: exact velocities")
+    parser.add_argument(
+        "--link-velocity-cutoff-hz",
+        type=float,
+        default=0.0,
+        help="the controller's own low-pass on the link velocity (its link_velocity_cutoff_hz; 0: none)",
+    )
     parser.add_argument("--configurations", type=int, default=4, help="points along the reference")
     parser.add_argument("--min-damping", type=float, default=0.005, help="smallest damping ratio accepted")
     parser.add_argument("--out", type=Path, help="write the controller section found as YAML here")
@@ -220,9 +231,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ]
     plants = [plant_robot(scenario) for scenario in args.scenarios]
     cutoff = args.velocity_cutoff_hz or None
+    link_cutoff = args.link_velocity_cutoff_hz or None
     print(
         f"linearised loop: {args.delay_periods} period(s) of delay, velocities "
         + (f"estimated ({cutoff:g} Hz)" if cutoff else "exact")
+        + (f", link velocity low-passed at {link_cutoff:g} Hz" if link_cutoff else "")
         + f"; {len(plants)} scenarios x {len(configurations)} configurations",
         file=sys.stderr,
     )
@@ -238,6 +251,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 period_s,
                 args.delay_periods,
                 cutoff,
+                link_cutoff,
                 certificate.P,
                 certificate.R,
             )

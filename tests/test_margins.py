@@ -27,7 +27,7 @@ def setup():
     return nominal, ControllerGains.from_parameters(read)
 
 
-def stepped(plant, feedback, q, steps, x0, delays, cutoff_hz):
+def stepped(plant, feedback, q, steps, x0, delays, cutoff_hz, link_cutoff_hz=None):
     """x_k for k = 0..steps, the loop run one period at a time."""
     n = q.size
     a, b = margins.plant_matrices(plant, q)
@@ -39,6 +39,8 @@ def stepped(plant, feedback, q, steps, x0, delays, cutoff_hz):
     p_prev = np.concatenate([x[:n], x[2 * n : 3 * n]])
     y = np.zeros(2 * n)
     a_filter = None if cutoff_hz is None else 1.0 - math.exp(-2 * math.pi * cutoff_hz * PERIOD_S)
+    b_filter = None if link_cutoff_hz is None else 1.0 - math.exp(-2 * math.pi * link_cutoff_hz * PERIOD_S)
+    w = np.zeros(n)
     out = [x.copy()]
     for _ in range(steps):
         z = z - PERIOD_S * x[:n]
@@ -49,6 +51,9 @@ def stepped(plant, feedback, q, steps, x0, delays, cutoff_hz):
             y = y + a_filter * ((p - p_prev) / PERIOD_S - y)
             p_prev = p
             measured = np.concatenate([x[:n], y[:n], x[2 * n : 3 * n], y[n:]])
+        if b_filter is not None:
+            w = w + b_filter * (measured[n : 2 * n] - w)
+            measured = np.concatenate([measured[:n], w, measured[2 * n :]])
         u = fx @ measured + fz @ z
         applied = np.array([u[i] if d == 0 else past[d - 1][i] for i, d in enumerate(delays)])
         past = [u] + past[:-1] if past else []
@@ -58,15 +63,16 @@ def stepped(plant, feedback, q, steps, x0, delays, cutoff_hz):
 
 
 @pytest.mark.parametrize(
-    "law, delays, cutoff_hz",
+    "law, delays, cutoff_hz, link_cutoff_hz",
     [
-        ("ct_hinf_scheduled", [0] * 6, None),
-        ("ct_hinf_scheduled", [1] * 6, 500.0),
-        ("singular_perturbation", [0, 2, 1, 0, 3, 1], 250.0),
-        ("pd_gravity", [2] * 6, None),
+        ("ct_hinf_scheduled", [0] * 6, None, None),
+        ("ct_hinf_scheduled", [1] * 6, 500.0, 100.0),
+        ("singular_perturbation", [0, 2, 1, 0, 3, 1], 250.0, None),
+        ("ct_rigid", [1] * 6, None, 50.0),
+        ("pd_gravity", [2] * 6, None, None),
     ],
 )
-def test_the_sampled_loop_is_the_loop_stepped_by_hand(setup, law, delays, cutoff_hz):
+def test_the_sampled_loop_is_the_loop_stepped_by_hand(setup, law, delays, cutoff_hz, link_cutoff_hz):
     """50 periods from a displaced state: the transition matrix's powers against the stepped loop.
     Both are the same sums of the same products in a different order: each period's product errs by
     at most about n eps |M| |state| (n terms per row), and errors carried from earlier periods grow
@@ -75,11 +81,11 @@ def test_the_sampled_loop_is_the_loop_stepped_by_hand(setup, law, delays, cutoff
     nominal, gains = setup
     plant = FlexibleJointRobot.build(nominal.description, payload_mass_kg=100.0)
     feedback = margins.law_feedback(law, gains, nominal, Q)
-    matrix = margins.closed_loop(plant, feedback, Q, PERIOD_S, 1.0, delays, cutoff_hz)
+    matrix = margins.closed_loop(plant, feedback, Q, PERIOD_S, 1.0, delays, cutoff_hz, link_cutoff_hz)
     rng = np.random.default_rng(1)
     x0 = np.concatenate([rng.normal(0, 1e-3, 6), rng.normal(0, 1e-2, 6), rng.normal(0, 1e-3, 12)])
     x0[2 * 6 : 3 * 6] = x0[:6] + rng.normal(0, 1e-5, 6)  # springs nearly at rest: a small deflection
-    reference = stepped(plant, feedback, Q, 50, x0, delays, cutoff_hz)
+    reference = stepped(plant, feedback, Q, 50, x0, delays, cutoff_hz, link_cutoff_hz)
     state = np.zeros(matrix.shape[0])
     state[:24] = x0
     if cutoff_hz is not None:  # p_{-1} = p_0 and y_{-1} = 0, as the stepped loop starts

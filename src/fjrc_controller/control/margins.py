@@ -15,10 +15,12 @@ A loop may carry what a real implementation has between the plant and the law:
   the backward difference of positions over the period through a first-order low-pass,
   y_k = y_{k-1} + a ((p_k - p_{k-1}) / T - y_{k-1}), a = 1 - exp(-2 pi f_c T), on both the link
   and the motor velocities. Quantization and noise are not linear and are left out.
+- ``link_velocity_cutoff_hz``: the controller's own first-order low-pass on the link velocity it is
+  given (the supervisor's ``link_velocity_cutoff_hz``), after the drive's estimate.
 
 State of the sampled loop: [x_k (24), z_{k-1} (6, laws with an integral), p_{k-1}, y_{k-1} (12 + 12,
-with a velocity estimate), u_{k-1} .. u_{k-D} (6 D, D the largest delay)]. Stable iff its spectral
-radius is below 1. Friction is not in it: it is a disturbance the loop rejects, measured by runs.
+with a velocity estimate), w_{k-1} (6, with the link velocity filter), u_{k-1} .. u_{k-D} (6 D, D the
+largest delay)]. Stable iff its spectral radius is below 1. Friction is not in it: it is a disturbance the loop rejects, measured by runs.
 """
 
 from __future__ import annotations
@@ -119,9 +121,11 @@ def closed_loop(
     loop_gain: float = 1.0,
     delay_periods: int | Sequence[int] = 0,
     velocity_cutoff_hz: float | None = None,
+    link_velocity_cutoff_hz: float | None = None,
 ) -> np.ndarray:
     """The sampled loop's transition matrix (module docstring): ``feedback`` scaled by
-    ``loop_gain``, commands ``delay_periods`` late (per axis), velocities exact or estimated."""
+    ``loop_gain``, commands ``delay_periods`` late (per axis), velocities exact or estimated, the
+    link velocity through the controller's own low-pass or not."""
     n = q.size
     a, b = plant_matrices(plant, q)
     block = expm(np.block([[a, b], [np.zeros((n, 5 * n))]]) * period_s)
@@ -135,6 +139,10 @@ def closed_loop(
         raise ValueError(f"velocity_cutoff_hz must be > 0, got {velocity_cutoff_hz}")
     sizes = {"x": 4 * n, "z": n if has_integral else 0, "p": 2 * n if filtered else 0}
     sizes["y"] = sizes["p"]
+    link_filtered = link_velocity_cutoff_hz is not None
+    if link_filtered and not (math.isfinite(link_velocity_cutoff_hz) and link_velocity_cutoff_hz > 0.0):
+        raise ValueError(f"link_velocity_cutoff_hz must be > 0, got {link_velocity_cutoff_hz}")
+    sizes["w"] = n if link_filtered else 0
     sizes["u"] = n * depth
     offsets, total = {}, 0
     for key, size in sizes.items():
@@ -156,6 +164,10 @@ def closed_loop(
         measured = np.vstack([x[:n], y_now[:n], x[2 * n : 3 * n], y_now[n:]])
     else:
         measured = x
+    if link_filtered:  # w_k = w_{k-1} + b (v_k - w_{k-1}) on the link velocity the law would get
+        gain = 1.0 - math.exp(-2.0 * math.pi * link_velocity_cutoff_hz * period_s)
+        w_now = (1.0 - gain) * pick("w") + gain * measured[n : 2 * n]
+        measured = np.vstack([measured[:n], w_now, measured[2 * n :]])
     u_now = fx @ measured + (fz @ z_now if has_integral else 0.0)
     applied = np.zeros((n, total))
     for axis, delay in enumerate(delays):
@@ -168,6 +180,8 @@ def closed_loop(
         rows.append(z_now)
     if filtered:
         rows += [positions, y_now]
+    if link_filtered:
+        rows.append(w_now)
     if depth:
         rows += [u_now, pick("u")[: n * (depth - 1)]]
     return np.vstack(rows)
@@ -232,6 +246,7 @@ def delay_margin(
     axis: int | None = None,
     most_periods: int = 10,
     velocity_cutoff_hz: float | None = None,
+    link_velocity_cutoff_hz: float | None = None,
 ) -> int:
     """The largest whole delay in periods (0 .. ``most_periods``) up to which the loop stays stable
     for every smaller delay: on every axis (``axis`` None) or on that one axis, the others on time.
@@ -247,6 +262,7 @@ def delay_margin(
             period_s,
             delay_periods=delays,
             velocity_cutoff_hz=velocity_cutoff_hz,
+            link_velocity_cutoff_hz=link_velocity_cutoff_hz,
         ):
             break
         margin = delay
