@@ -442,3 +442,30 @@ def test_a_bad_friction_compensation_is_named():
     }
     with pytest.raises(ParameterError, match="friction_compensation.static_nm"):
         SupervisorConfig.from_parameters(ParameterReader(params, "fjrc_controller"))
+
+
+class VelocityLaw(RecordingLaw):
+    def update(self, t, q, v, theta, theta_dot, ref, dt, desired=None):
+        self.samples.append((t, np.array(v)))
+        return np.zeros(6), {}
+
+
+def test_the_link_velocity_filter_is_a_first_order_low_pass_started_on_the_first_state(nominal_robot):
+    """With link_velocity_cutoff_hz the law gets y_k = y_{k-1} + a (v_k - y_{k-1}), y_0 = v_0; the
+    motor velocity and positions pass unchanged. A unit step in v reaches 1 - (1 - a)^k after k ticks."""
+    law = VelocityLaw()
+    supervisor = Supervisor(config(link_velocity_cutoff_hz=100.0), law, nominal_robot)
+    supervisor.set_reference(0.0, reference())
+    a = 1.0 - np.exp(-2.0 * np.pi * 100.0 * 1e-3)
+    zeros, ones = np.zeros(6), np.ones(6)
+    ref = reference().sample(0.0)
+    supervisor.update(0.0, ref.q, zeros, ref.q, zeros, 0.0)
+    for k in range(1, 6):
+        supervisor.update(k * 1e-3, reference().sample(k * 1e-3).q, ones, ref.q, zeros, k * 1e-3)
+        expected = 1.0 - (1.0 - a) ** k
+        np.testing.assert_allclose(law.samples[-1][1], expected, rtol=8 * k * np.finfo(float).eps)
+    unfiltered = VelocityLaw()
+    plain = Supervisor(config(), unfiltered, nominal_robot)
+    plain.set_reference(0.0, reference())
+    plain.update(0.0, ref.q, ones, ref.q, zeros, 0.0)
+    np.testing.assert_array_equal(unfiltered.samples[-1][1], ones)
