@@ -1,16 +1,21 @@
-"""Run metrics and the results table on runs made up here: tracking lost, and stopped for it."""
+"""Run metrics and the results table on runs made up here: tracking lost, and stopped for it; the
+torque rate (the chattering figure), by hand, in the metrics and in the closed loop's summary."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from fjrc_controller.control.supervisor import Mode
+from fjrc_controller.experiment.ablation import planned_run
+from fjrc_controller.experiment.closed_loop import ClosedLoop
 from fjrc_controller.experiment.metrics import compute_metrics, max_tracking_error_rad, tracking_errors
-from fjrc_controller.experiment.report import results_table
+from fjrc_controller.experiment.results import results_table
 from fjrc_controller.experiment.series import RunSeries
+from fjrc_controller.experiment.torque_rate import torque_rate_rms_percent
 from fjrc_controller.trajectory.reference import SplineReference
 from fjrc_msgs_bridge.parameters import ParameterReader, config_dir, load_parameter_files
 
@@ -81,7 +86,8 @@ def test_a_run_is_marked_lost_or_stopped_from_the_errors_and_the_controllers_las
     assert metrics["tracking_lost"] is lost and metrics["stopped_tracking_lost"] is stopped
     assert metrics["controller_mode_at_end"] == mode
     assert metrics["tracking_lost_at_s"] == (pytest.approx(TRIP_S) if lost else None)
-    row = results_table({("made_up", "ct_rigid"): metrics}, ["made_up"], ["ct_rigid"]).splitlines()[-1]
+    table = results_table({("ideal", "made_up", "ct_rigid"): metrics}, ["made_up"], ["ct_rigid"])
+    row = table.splitlines()[-1]
     table_note = row.split("|")[-2].strip()
     assert table_note.startswith(note) and bool(table_note) == bool(note), row
 
@@ -97,8 +103,47 @@ def test_a_stopped_run_is_tabled_with_its_errors_up_to_the_stop(nominal_robot):
     assert metrics["cartesian_error_max_until_stop_m"] == pytest.approx(norm[until].max())
     assert metrics["cartesian_error_rms_until_stop_m"] == pytest.approx(np.sqrt(np.mean(norm[until] ** 2)))
     assert metrics["cartesian_error_max_until_stop_m"] < 0.5 * metrics["cartesian_error_max_m"]
-    row = results_table({("made_up", "ct_rigid"): metrics}, ["made_up"], ["ct_rigid"]).splitlines()[-1]
+    table = results_table({("ideal", "made_up", "ct_rigid"): metrics}, ["made_up"], ["ct_rigid"])
+    row = table.splitlines()[-1]
     cells = [cell.strip() for cell in row.split("|")]
-    assert float(cells[3]) == pytest.approx(metrics["cartesian_error_rms_until_stop_m"] * 1e3, abs=1e-4)
-    assert float(cells[4]) == pytest.approx(metrics["cartesian_error_max_until_stop_m"] * 1e3, abs=1e-4)
+    assert cells[1:4] == ["ideal", "made_up", "ct_rigid"]
+    assert float(cells[4]) == pytest.approx(metrics["cartesian_error_rms_until_stop_m"] * 1e3, abs=1e-4)
+    assert float(cells[5]) == pytest.approx(metrics["cartesian_error_max_until_stop_m"] * 1e3, abs=1e-4)
     assert cells[-2].endswith("errors up to the stop")
+
+
+def test_the_torque_rate_is_the_rms_change_per_period_over_each_axis_peak():
+    tau = np.array(
+        [
+            # axis 1: changes 1 then 2 of peak 3; 2: all 0; 3: constant; 4: +-8 of peak 4; 5, 6: one step
+            [0.0, 0.0, 5.0, -4.0, 10.0, -1.0],
+            [1.0, 0.0, 5.0, 4.0, 10.0, -1.0],
+            [3.0, 0.0, 5.0, -4.0, 20.0, -2.0],
+        ]
+    )
+    expected = [
+        100.0 * np.sqrt(2.5) / 3.0, 0.0, 0.0, 200.0, 100.0 * np.sqrt(50.0) / 20.0, 100.0 * np.sqrt(0.5) / 2.0
+    ]
+    # the differences, squares and means of these small numbers are exact: what is left is the
+    # rounding of a square root, a product and a quotient, each half an ulp
+    np.testing.assert_allclose(torque_rate_rms_percent(tau), expected, rtol=2 * np.finfo(float).eps, atol=0.0)
+    assert np.isnan(torque_rate_rms_percent(tau[:1])).all()  # no change to measure
+
+
+def test_the_metrics_carry_the_torque_rate_of_the_commands_and_its_largest_axis(nominal_robot):
+    run = made_up_run(Mode.TRACKING.value, 0.0)
+    run.command_nm = np.outer(np.cos(np.arange(run.t_s.size)), np.arange(1.0, 7.0)) * [1, 1, 1, 1, 1, 4]
+    metrics = compute_metrics(run, nominal_robot, scenario="made_up", law="ct_rigid", condition="dry")
+    assert metrics["condition"] == "dry" and metrics["state_source"] == "/joint_states"
+    rates = torque_rate_rms_percent(run.command_nm)
+    assert metrics["torque_rate_rms_percent"] == rates.tolist()
+    assert metrics["torque_rate_rms_percent_max"] == rates.max() > 0.0
+
+
+def test_the_closed_loops_summary_gives_the_torque_rate_of_its_commands():
+    planned, options = planned_run("nominal")
+    loop = ClosedLoop.from_files("nominal", law="pd_gravity", initial_q_rad=planned.start_position_rad)
+    run = loop.run(planned.reference, dataclasses.replace(options, duration_s=0.3))
+    rates = run.summary.torque_rate_rms_percent
+    np.testing.assert_array_equal(rates, torque_rate_rms_percent(run.tau_commanded))
+    assert run.summary.torque_rate_rms_percent_max == rates.max() > 0.0

@@ -4,6 +4,7 @@ run elsewhere, a failing run's reason), Ctrl-C, unfinished runs. The runs are ma
 
 from __future__ import annotations
 
+import dataclasses
 import fcntl
 import io
 import json
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from fjrc_controller.experiment import report
+from fjrc_controller.experiment import ablation, report
 
 FAKE_METRICS = {
     "cartesian_error_rms_m": 1.0e-3,
@@ -191,3 +192,95 @@ def test_on_a_terminal_the_job_is_one_bar(monkeypatch):
     assert any("0%|" in f and "elapsed, ? left" in f for f in first), frames
     assert any(f.startswith("run 2/2 payload_0kg/pd_gravity") and " 50%|" in f for f in frames), frames
     assert "a note above the bar" in frames
+
+
+def test_two_conditions_give_twice_the_rows_each_run_in_the_directory_of_its_condition(
+    tmp_path, fake_runs, capfd
+):
+    condition = tmp_path / "dry.yaml"
+    condition.write_text("fjrc_sim:\n  ros__parameters:\n    hold:\n      bandwidth_hz: 8.0\n")
+    fake = fake_runs()
+    assert report.main(report_args(tmp_path, "--conditions", "ideal", str(condition))) == 0
+    conditions = [call[call.index("--conditions") + 1] for call in fake.calls]
+    assert conditions == ["ideal"] * 2 + [str(condition)] * 2
+    runs = tmp_path / "runs"
+    assert [Path(call[call.index("--out") + 1]) for call in fake.calls] == [
+        runs / "nominal_ct_rigid",
+        runs / "nominal_pd_gravity",
+        runs / "dry" / "nominal_ct_rigid",
+        runs / "dry" / "nominal_pd_gravity",
+    ]
+    text = (runs / "results.md").read_text()
+    header, *rows = [line for line in text.splitlines() if line.startswith("| ")]
+    assert header.startswith("| condition | scenario | law | RMS tool error [mm] |")
+    assert [row.split("|")[1:4] for row in rows] == [
+        [" ideal ", " nominal ", " ct_rigid "],
+        [" ideal ", " nominal ", " pd_gravity "],
+        [" dry ", " nominal ", " ct_rigid "],
+        [" dry ", " nominal ", " pd_gravity "],
+    ]
+    assert "#### Condition ideal" in text and "#### Condition dry" in text
+    _, err = capfd.readouterr()
+    assert "run 4/4 dry/nominal/pd_gravity made in " in err
+    fake = fake_runs()
+    assert report.main(report_args(tmp_path, "--conditions", "ideal", str(condition))) == 0
+    assert fake.calls == []  # every run of both conditions reused
+
+
+def test_with_the_ideal_condition_alone_the_table_has_its_rows_and_the_claims_no_condition_heading(
+    tmp_path, fake_runs
+):
+    fake_runs()
+    assert report.main(report_args(tmp_path)) == 0
+    text = (tmp_path / "runs" / "results.md").read_text()
+    assert len([line for line in text.splitlines() if line.startswith("| ideal | nominal |")]) == 2
+    assert "#### Condition" not in text
+
+
+def test_an_unknown_condition_is_refused_by_name_before_any_run(tmp_path, fake_runs, capfd):
+    fake = fake_runs()
+    assert report.main(report_args(tmp_path, "--conditions", "ideal", "wet_floor")) == 2
+    assert fake.calls == []
+    err = capfd.readouterr().err
+    assert "no condition 'wet_floor'" in err and "available: ideal, practical" in err
+
+
+def test_the_ablation_is_a_section_of_the_results_and_collect_only_reuses_its_runs(
+    tmp_path, fake_runs, monkeypatch
+):
+    """The ablation's machinery around its runs (those are made up here: tests/test_ablation.py
+    runs the closed loop): every row x scenario x law, its table in results.md, ablation.json."""
+    made = []
+
+    def made_up_case(case):
+        made.append(case)
+        return {
+            **dataclasses.asdict(case),
+            "outcome": "stable",
+            "tool_rms_m": 1.0e-4,
+            "tool_max_m": 2.0e-4,
+            "torque_rate_rms_percent": [0.5, 0.25, 0, 0, 0, 0],
+        }
+
+    monkeypatch.setattr(ablation, "run_case", made_up_case)
+    fake_runs()
+    args = report_args(tmp_path, "--ablation", "--ablation-processes", "0")
+    assert report.main(args) == 0
+    rows = [group.name for group in ablation.ABLATION_GROUPS]
+    expected = [
+        (row, scenario, law)
+        for scenario in ablation.ABLATION_SCENARIOS
+        for law in ("ct_rigid", "pd_gravity")
+        for row in ["ideal", *rows, "practical"]
+    ]
+    assert [(case.row, case.scenario, case.law) for case in made] == expected
+    runs = tmp_path / "runs"
+    text = (runs / "results.md").read_text()
+    section = text[text.index("### Ablation: each non-ideality of the practical condition alone") :]
+    nominal_rows = [line for line in section.splitlines() if line.startswith("| nominal | ")]
+    assert len(nominal_rows) == len(expected) // 2
+    assert "| inertia_plus_30 | pd_gravity | friction | 0.1000 | 0.2000 | 0.5000 (1) | stable |" in section
+    assert len(json.loads((runs / "ablation.json").read_text())) == len(expected)
+    made.clear()
+    assert report.main(report_args(tmp_path, "--ablation", "--collect-only")) == 0
+    assert made == [] and section in (runs / "results.md").read_text()

@@ -7,9 +7,10 @@ node's, :class:`fjrc_controller.control.supervisor.Supervisor` with a law, fed e
 way the controller node feeds it: ``update`` on the state's stamp with the controller's clock
 at that stamp, the hold after a non-finite torque, ``work_ahead`` once the command is out.
 :meth:`ClosedLoop.from_files` builds both from the files the nodes read (``robot.yaml`` and
-``simulator.yaml``; ``robot.yaml``, ``lmi.yaml`` and ``controller.yaml``), a scenario of
-``config/scenarios/`` on top of each and then overrides, the way ``fjrc-run`` layers a scenario
-and its run file: a scenario means the same plant and law here as in a run.
+``simulator.yaml``; ``robot.yaml``, ``lmi.yaml`` and ``controller.yaml``), a condition of
+``config/conditions/`` on top of each, then a scenario of ``config/scenarios/``, then overrides,
+the way ``fjrc-run`` layers a condition, a scenario and its run file: a condition and a scenario
+mean the same plant and law here as in a run.
 
 Timing (:class:`LoopOptions`): the supervisor gets the reference at the first tick at or after
 sim time ``arrives_s`` (it holds before, as a controller that has none yet), with the reference's
@@ -50,7 +51,8 @@ import numpy as np
 
 from fjrc_controller.control.laws import ControlLaw, law_from_parameters
 from fjrc_controller.control.supervisor import Mode, Supervisor, SupervisorConfig
-from fjrc_controller.experiment.scenario import Scenario
+from fjrc_controller.experiment.scenario import Condition, Scenario
+from fjrc_controller.experiment.torque_rate import torque_rate_rms_percent
 from fjrc_controller.trajectory.reference import SplineReference
 from fjrc_msgs_bridge.parameters import ParameterReader, config_dir, load_parameter_files
 from fjrc_sim.robot import N_JOINTS, FlexibleJointRobot, RobotDescription
@@ -66,6 +68,7 @@ _MODE_CODE = {mode: code for code, mode in enumerate(MODES)}
 _TRACKING_LOST = _MODE_CODE[Mode.HOLD_TRACKING_LOST]
 
 ScenarioLike = str | os.PathLike | Scenario | None
+ConditionLike = str | os.PathLike | Condition | None
 
 
 def scenario_files(scenario: ScenarioLike) -> list[Path]:
@@ -78,33 +81,52 @@ def scenario_files(scenario: ScenarioLike) -> list[Path]:
     return [scenario.path]
 
 
+def condition_files(condition: ConditionLike) -> list[Path]:
+    """The parameter file of ``condition`` (a name of ``config/conditions/``, a path, a loaded
+    :class:`Condition`), or none for None (the ideal condition: the nodes' files alone)."""
+    if condition is None:
+        return []
+    if not isinstance(condition, Condition):
+        condition = Condition.load(str(condition))
+    return [condition.path]
+
+
 def sim_parameters(
-    scenario: ScenarioLike = None, overrides: Mapping[str, Any] | None = None
+    scenario: ScenarioLike = None,
+    overrides: Mapping[str, Any] | None = None,
+    condition: ConditionLike = None,
 ) -> dict[str, Any]:
-    """The simulator node's flat parameters in a run of ``scenario``: its files, the scenario's
-    file, then ``overrides`` (flat dotted names, e.g. ``{"plant.payload_mass_kg": 0.0}``)."""
-    files = [config_dir() / name for name in SIM_FILES] + scenario_files(scenario)
+    """The simulator node's flat parameters in a run of ``scenario`` under ``condition``: its
+    files, the condition's, the scenario's, then ``overrides`` (flat dotted names, e.g.
+    ``{"plant.payload_mass_kg": 0.0}``)."""
+    files = [config_dir() / name for name in SIM_FILES]
+    files += condition_files(condition) + scenario_files(scenario)
     params = load_parameter_files(files, SIM_NODE)
     params.update(overrides or {})
     return params
 
 
 def controller_parameters(
-    scenario: ScenarioLike = None, overrides: Mapping[str, Any] | None = None
+    scenario: ScenarioLike = None,
+    overrides: Mapping[str, Any] | None = None,
+    condition: ConditionLike = None,
 ) -> dict[str, Any]:
     """The controller node's flat parameters in a run of ``scenario``, as :func:`sim_parameters`."""
-    files = [config_dir() / name for name in CONTROLLER_FILES] + scenario_files(scenario)
+    files = [config_dir() / name for name in CONTROLLER_FILES]
+    files += condition_files(condition) + scenario_files(scenario)
     params = load_parameter_files(files, CONTROLLER_NODE)
     params.update(overrides or {})
     return params
 
 
 def plant_robot(
-    scenario: ScenarioLike = None, overrides: Mapping[str, Any] | None = None
+    scenario: ScenarioLike = None,
+    overrides: Mapping[str, Any] | None = None,
+    condition: ConditionLike = None,
 ) -> FlexibleJointRobot:
     """The robot the simulator simulates in ``scenario`` (the nominal one with the scenario's plant
     scale factors), built as the simulator builds it, without the rest of a simulator."""
-    config, description = read_configuration(sim_parameters(scenario, overrides))
+    config, description = read_configuration(sim_parameters(scenario, overrides, condition))
     return build_plant_robot(description, config.plant)
 
 
@@ -157,6 +179,9 @@ class LoopSummary:
     moving_joint_rms_per_joint_rad: np.ndarray  # (6,)
     peak_commanded_torque_nm: np.ndarray  # (6,) max |tau| the supervisor commanded
     peak_applied_torque_nm: np.ndarray  # (6,) max |tau| the drives applied (saturated, or their hold)
+    # (6,) RMS change of the commanded torque per period, % of each axis's peak |tau| commanded
+    # (fjrc_controller.experiment.torque_rate, as in fjrc-run's metrics)
+    torque_rate_rms_percent: np.ndarray
     peak_integral_rad_s: np.ndarray  # (6,) max |Int(e)|; NaN if the law has none or it was not recorded
     saturated_periods: np.ndarray  # (6,) periods each joint's torque was clipped (the simulator's count)
     hold_periods: int  # periods the drives held (realtime: no fresh command)
@@ -169,6 +194,11 @@ class LoopSummary:
     @property
     def diverged(self) -> bool:
         return self.divergence is not None
+
+    @property
+    def torque_rate_rms_percent_max(self) -> float:
+        """The chattering figure of the run: :attr:`torque_rate_rms_percent`'s largest axis."""
+        return float(np.max(self.torque_rate_rms_percent))
 
 
 @dataclass
@@ -225,8 +255,10 @@ class ClosedLoop:
         initial_q_rad: np.ndarray | None = None,
         sim_overrides: Mapping[str, Any] | None = None,
         controller_overrides: Mapping[str, Any] | None = None,
+        condition: ConditionLike = None,
     ) -> ClosedLoop:
-        """The loop of a run of ``scenario`` from the nodes' files (module docstring).
+        """The loop of a run of ``scenario`` under ``condition`` (None: the nodes' files alone, the
+        ideal condition) from the nodes' files (module docstring).
 
         ``law``: None takes the controller's parameters' (the scenario's, else controller.yaml's), a
         name replaces it as ``fjrc-run --law`` does, a law object is used as it is (built on the
@@ -238,8 +270,10 @@ class ClosedLoop:
         controller_overrides = dict(controller_overrides or {})
         if isinstance(law, str):
             controller_overrides["law"] = law
-        simulator = Simulator.from_files(scenario_files(scenario), sim_overrides)
-        read = ParameterReader(controller_parameters(scenario, controller_overrides), CONTROLLER_NODE)
+        simulator = Simulator.from_files(condition_files(condition) + scenario_files(scenario), sim_overrides)
+        read = ParameterReader(
+            controller_parameters(scenario, controller_overrides, condition), CONTROLLER_NODE
+        )
         nominal = FlexibleJointRobot.build(RobotDescription.from_parameters(read))
         if law is None or isinstance(law, str):
             _, law = law_from_parameters(read, nominal)
@@ -382,6 +416,7 @@ class ClosedLoop:
             moving_joint_rms_per_joint_rad=rms(joint[moving], axis=0),
             peak_commanded_torque_nm=peak(record["tau_commanded"]),
             peak_applied_torque_nm=peak(record["tau_applied"]),
+            torque_rate_rms_percent=torque_rate_rms_percent(record["tau_commanded"]),
             peak_integral_rad_s=peak(record["internals"].get("int_e", np.empty(0))),
             saturated_periods=sim.saturations.copy(),
             hold_periods=sim.hold_periods,

@@ -12,6 +12,7 @@ from fjrc_controller.control.supervisor import Mode
 from fjrc_controller.experiment.animation import ANIMATION_FILE, animate_run
 from fjrc_controller.experiment.certificate_checks import certificate_metrics
 from fjrc_controller.experiment.series import RunSeries, load_run, tool_positions
+from fjrc_controller.experiment.torque_rate import torque_rate_rms_percent
 from fjrc_msgs_bridge.parameters import ParameterReader, config_dir, load_parameter_files
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
@@ -35,6 +36,10 @@ def nominal_robot() -> FlexibleJointRobot:
     return FlexibleJointRobot.build(RobotDescription.from_parameters(params))
 
 
+def _finite_or_none(values: np.ndarray) -> list[float | None]:
+    return [float(v) if np.isfinite(v) else None for v in values]
+
+
 def tracking_errors(run: RunSeries, robot: FlexibleJointRobot) -> dict[str, np.ndarray]:
     """Joint errors q_d - q (N, 6) and tool errors FK(q_d) - FK(q) (N, 3) at each state."""
     q_desired = run.reference_at(run.t_s)
@@ -48,7 +53,11 @@ def tracking_errors(run: RunSeries, robot: FlexibleJointRobot) -> dict[str, np.n
     }
 
 
-def compute_metrics(run: RunSeries, robot: FlexibleJointRobot, *, scenario: str, law: str) -> dict[str, Any]:
+def compute_metrics(
+    run: RunSeries, robot: FlexibleJointRobot, *, scenario: str, law: str, condition: str = "unknown"
+) -> dict[str, Any]:
+    """The run's metrics; every error is of the state ``run.state_source`` holds (the simulator's
+    true state when the bag has it). ``condition``: the name recorded with them."""
     errors = tracking_errors(run, robot)
     tool_norm = np.linalg.norm(errors["tool"], axis=1)
     joint = errors["joint"]
@@ -61,15 +70,23 @@ def compute_metrics(run: RunSeries, robot: FlexibleJointRobot, *, scenario: str,
         for key, value in values.items()
         if key.startswith("rejected")
     }
+    rate = torque_rate_rms_percent(run.command_nm)
     metrics: dict[str, Any] = {
         "scenario": scenario,
         "law": law,
+        "condition": condition,
+        # the topic the errors are measured on: the true state, or (a bag without it) what the
+        # controller was given
+        "state_source": run.state_source,
         "duration_s": float(run.t_s[-1] - run.t_s[0]),
         "cartesian_error_rms_m": float(np.sqrt(np.mean(tool_norm**2))),
         "cartesian_error_max_m": float(tool_norm.max()),
         "joint_error_rms_rad": np.sqrt(np.mean(joint**2, axis=0)).tolist(),
         "joint_error_max_rad": np.abs(joint).max(axis=0).tolist(),
         "torque_max_nm": (np.abs(run.command_nm).max(axis=0).tolist() if run.command_nm.size else [0.0] * 6),
+        # per axis, RMS command change per period, % of that axis's peak |tau| (torque_rate_rms_percent)
+        "torque_rate_rms_percent": _finite_or_none(rate),
+        "torque_rate_rms_percent_max": float(np.max(rate)) if np.isfinite(rate).all() else None,
         "rejected_messages": int(sum(rejected.values())),
         "rejected_by_kind": rejected,
         "counters": run.counters,
@@ -95,8 +112,11 @@ def compute_metrics(run: RunSeries, robot: FlexibleJointRobot, *, scenario: str,
     return metrics
 
 
-def plot_run(run: RunSeries, robot: FlexibleJointRobot, out_dir: Path, title: str) -> list[Path]:
-    """Fig. 3 (tool error) and fig. 4 (joint errors) of one run."""
+def plot_run(
+    run: RunSeries, robot: FlexibleJointRobot, out_dir: Path, title: str, suffix: str = ""
+) -> list[Path]:
+    """Fig. 3 (tool error) and fig. 4 (joint errors) of one run, ``fig3_tool_error<suffix>.png`` and
+    ``fig4_joint_errors<suffix>.png``."""
     # matplotlib takes 0.7 s to import: only where a figure is drawn, not for the metrics alone
     import matplotlib
 
@@ -115,7 +135,7 @@ def plot_run(run: RunSeries, robot: FlexibleJointRobot, out_dir: Path, title: st
     )
     ax.grid(True, alpha=0.3)
     ax.legend()
-    paths.append(out_dir / "fig3_tool_error.png")
+    paths.append(out_dir / f"fig3_tool_error{suffix}.png")
     fig.tight_layout()
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
@@ -129,18 +149,24 @@ def plot_run(run: RunSeries, robot: FlexibleJointRobot, out_dir: Path, title: st
         ax.set(xlabel="time since reference start [s]")
     fig.suptitle(f"Fig. 4: joint angle errors, {title}")
     fig.tight_layout()
-    paths.append(out_dir / "fig4_joint_errors.png")
+    paths.append(out_dir / f"fig4_joint_errors{suffix}.png")
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
     return paths
 
 
 def write_run_results(
-    bag_dir: Path, out_dir: Path, *, scenario: str, law: str, status: dict | None = None
+    bag_dir: Path,
+    out_dir: Path,
+    *,
+    scenario: str,
+    law: str,
+    condition: str = "unknown",
+    status: dict | None = None,
 ) -> dict:
     robot = nominal_robot()
     run = load_run(bag_dir, robot.description)
-    metrics = compute_metrics(run, robot, scenario=scenario, law=law)
+    metrics = compute_metrics(run, robot, scenario=scenario, law=law, condition=condition)
     if status is not None:
         metrics["diverged"] = bool(status.get("diverged", False))
         metrics["exit_codes"] = status.get("exit_codes", {})

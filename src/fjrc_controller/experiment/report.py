@@ -1,14 +1,19 @@
-"""``fjrc-report``: every scenario with every law, one table and the paper's figures 3-8.
+"""``fjrc-report``: every scenario with every law under each condition, one table and the paper's figures 3-8.
 
-Runs what is missing (``fjrc-run`` for each scenario x law into ``--runs``: by default every run
-composed in this process, ``--processes`` for four node processes a run), or reuses runs whose
-``metrics.json`` exists, then writes ``results.md`` (the README's table) and the figures (every
+Runs what is missing (``fjrc-run`` for each condition x scenario x law into ``--runs``: by default
+every run composed in this process, ``--processes`` for four node processes a run; the ideal
+condition's runs in ``<runs>/<scenario>_<law>``, another's in ``<runs>/<condition>/<scenario>_<law>``),
+or reuses runs whose ``metrics.json`` exists, then writes ``results.md`` (the README's table: one
+row a condition x scenario x law; the claims per condition) and the figures (each condition's: the
+ideal one's without a suffix, another's file names ending in ``_<condition>``; every
 run has its ``animation.gif`` too: :mod:`.animation`; a reused run without one gets it). While it
 runs it shows one progress bar for the whole job (on a terminal; elsewhere one line per run); each
 run's own output goes to ``<run>/logs/`` and a failing run's reason is printed. ``--bag BAG``
 instead makes the single-run metrics, figures and animation from a bag alone, so a replayed or shared
 recording gives the same plots; a bag without the robot (/robot_description, /tf_static, /tf)
-gets it added, so that a viewer draws the arm.
+gets it added, so that a viewer draws the arm. ``--ablation`` adds what each non-ideality of the
+practical condition does alone (:mod:`.ablation`: the ROS-free closed loop in a process pool, one
+progress bar of its own) as a section of ``results.md``.
 """
 
 from __future__ import annotations
@@ -21,13 +26,21 @@ import shutil
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TextIO
 
 import numpy as np
 from tqdm import tqdm
 
+from fjrc_controller.experiment.ablation import (
+    PRACTICAL,
+    ablation_section,
+    collect_ablation,
+    run_ablation,
+)
+from fjrc_controller.experiment.ablation import PROCESSES as ABLATION_PROCESSES
+from fjrc_controller.experiment.ablation import RESULTS_FILE as ABLATION_RESULTS
 from fjrc_controller.experiment.animation import ANIMATION_FILE, animate_run
 from fjrc_controller.experiment.metrics import (
     compute_metrics,
@@ -36,22 +49,40 @@ from fjrc_controller.experiment.metrics import (
     stop_note,
     tracking_errors,
 )
+from fjrc_controller.experiment.overlays import plot_overlays
+from fjrc_controller.experiment.results import (
+    LAWS,
+    RunKey,
+    claims_section,
+    corner_statistics,
+    of_condition,
+    results_table,
+)
 from fjrc_controller.experiment.run import main as run_main
-from fjrc_controller.experiment.scenario import available_scenarios
+from fjrc_controller.experiment.scenario import (
+    IDEAL,
+    Condition,
+    available_conditions,
+    available_scenarios,
+    run_subdir,
+)
 from fjrc_controller.experiment.series import RunSeries, load_run
+from fjrc_controller.experiment.torque_rate import torque_rate_rms_percent
 from fjrc_controller.recording.robot_in_bag import ROBOT_TOPICS, RobotInBagError, add_robot_to_bag
+from fjrc_msgs_bridge.parameters import ParameterError
 
-LAWS = ("ct_hinf", "ct_rigid", "pd_gravity", "singular_perturbation")
-MASS_SCENARIOS = ("nominal", "inertia_plus_30", "inertia_minus_30")
-STIFFNESS_SCENARIOS = ("nominal", "stiffness_minus_30", "stiffness_plus_30")
-# tool slower than this share of its peak speed: "at a corner, or starting or stopping"
-SLOW_SHARE = 0.05
 RUN_LOG = "fjrc-run.log"  # in <run>/logs/: what fjrc-run and, composed in one process, its nodes print
 INTERRUPTED = 130  # fjrc-run's exit code after Ctrl-C or SIGTERM
 
 
-def run_dir(runs: Path, scenario: str, law: str) -> Path:
-    return runs / f"{scenario}_{law}"
+def run_dir(runs: Path, scenario: str, law: str, condition: str = IDEAL) -> Path:
+    return runs / run_subdir(scenario, law, condition)
+
+
+def run_label(condition: str, scenario: str) -> str:
+    """How the progress output names a run's scenario: ``<condition>/<scenario>`` but for the ideal
+    condition's runs, named by their scenario alone."""
+    return scenario if condition == IDEAL else f"{condition}/{scenario}"
 
 
 @contextlib.contextmanager
@@ -90,19 +121,31 @@ def failure_reason(logs: Path) -> str:
     return lines[-1].strip() if lines else "no output"
 
 
-def ensure_run(runs: Path, scenario: str, law: str, processes: bool, progress: Progress) -> dict | None:
+def ensure_run(
+    runs: Path,
+    scenario: str,
+    law: str,
+    processes: bool,
+    progress: Progress,
+    condition: str = IDEAL,
+    condition_file: str | Path | None = None,
+) -> dict | None:
     """The run's metrics: those on disk, or a new run's (its output in ``<run>/logs/``). A run left
-    unfinished (a bag, no metrics) is run again from scratch. Ctrl-C in a run raises KeyboardInterrupt."""
-    directory = run_dir(runs, scenario, law)
+    unfinished (a bag, no metrics) is run again from scratch. Ctrl-C in a run raises KeyboardInterrupt.
+    ``condition``: the condition's name, ``condition_file`` its name or file as ``fjrc-run
+    --conditions`` takes it (default: the name)."""
+    directory = run_dir(runs, scenario, law, condition)
     metrics_file = directory / "metrics.json"
     if metrics_file.is_file():
         return json.loads(metrics_file.read_text())
+    label = run_label(condition, scenario)
     if directory.exists():
-        progress.note(f"fjrc-report: {scenario}/{law}: discarding the unfinished run in {directory}")
+        progress.note(f"fjrc-report: {label}/{law}: discarding the unfinished run in {directory}")
         shutil.rmtree(directory)
     logs = directory / "logs"
     logs.mkdir(parents=True)
-    args = ["--scenario", scenario, "--law", law, "--out", str(directory)]
+    args = ["--scenario", scenario, "--law", law, "--conditions", str(condition_file or condition)]
+    args += ["--out", str(directory)]
     with output_to(logs / RUN_LOG):
         code = run_main(args + ([] if processes else ["--in-process"]))
     if code == INTERRUPTED:
@@ -110,7 +153,7 @@ def ensure_run(runs: Path, scenario: str, law: str, processes: bool, progress: P
     if code != 0 or not metrics_file.is_file():
         outcome = "no metrics" if not metrics_file.is_file() else "tabled with its note"
         progress.note(
-            f"fjrc-report: {scenario}/{law} exited {code} ({outcome}): {failure_reason(logs)}"
+            f"fjrc-report: {label}/{law} exited {code} ({outcome}): {failure_reason(logs)}"
             f"\n  its logs: {logs}"
         )
     return json.loads(metrics_file.read_text()) if metrics_file.is_file() else None
@@ -219,152 +262,15 @@ class Progress:
         self.bar.close()
 
 
-def slow_mask(run: RunSeries, errors: dict[str, np.ndarray]) -> np.ndarray:
-    """States where the desired tool moves slower than SLOW_SHARE of its peak (corners, start, stop)."""
-    desired = errors["desired_tool"]
-    speed = np.linalg.norm(np.gradient(desired, run.t_s, axis=0), axis=1)
-    return speed < SLOW_SHARE * speed.max()
-
-
-def corner_statistics(run: RunSeries, errors: dict[str, np.ndarray]) -> dict[str, float]:
-    norm = np.linalg.norm(errors["tool"], axis=1)
-    t_ref = run.t_s - run.reference_start_s
-    moving_window = (t_ref >= 0.0) & (t_ref <= run.reference.duration_s)
-    slow = slow_mask(run, errors) & moving_window
-    cruise = ~slow & moving_window
-    return {
-        "rms_slow_m": float(np.sqrt(np.mean(norm[slow] ** 2))) if slow.any() else 0.0,
-        "rms_cruise_m": float(np.sqrt(np.mean(norm[cruise] ** 2))) if cruise.any() else 0.0,
-        "max_slow_m": float(norm[slow].max()) if slow.any() else 0.0,
-        "max_cruise_m": float(norm[cruise].max()) if cruise.any() else 0.0,
-    }
-
-
-def results_table(
-    metrics: dict[tuple[str, str], dict | None], scenarios: Sequence[str], laws: Sequence[str]
-) -> str:
-    lines = [
-        "| scenario | law | RMS tool error [mm] | max tool error [mm] | max torque [Nm] (joint) "
-        "| L2 ratio | certified | note |",
-        "|---|---|---:|---:|---:|---:|---:|---|",
-    ]
-    for scenario in scenarios:
-        for law in laws:
-            m = metrics.get((scenario, law))
-            if m is None:
-                lines.append(f"| {scenario} | {law} | - | - | - | - | - | no result |")
-                continue
-            torques = np.asarray(m["torque_max_nm"])
-            joint = int(np.argmax(torques))
-            note = "DIVERGED (stopped)" if m.get("diverged") else ""
-            if not note and m.get("stopped_tracking_lost"):
-                note = stop_note(m)
-            elif not note and m.get("tracking_lost"):
-                note = f"TRACKING LOST (max joint error {max(m['joint_error_max_rad']):.2f} rad)"
-            rms, worst = m["cartesian_error_rms_m"], m["cartesian_error_max_m"]
-            if m.get("stopped_tracking_lost") and "cartesian_error_rms_until_stop_m" in m:
-                rms, worst = m["cartesian_error_rms_until_stop_m"], m["cartesian_error_max_until_stop_m"]
-            l2 = f"{m['l2_gain_ratio']:.3f}" if m.get("l2_gain_ratio") is not None else "-"
-            cert = f"{m['certified_fraction']:.3f}" if m.get("certified_fraction") is not None else "-"
-            lines.append(
-                f"| {scenario} | {law} | {rms * 1e3:.4f} | {worst * 1e3:.4f} "
-                f"| {torques[joint]:.0f} ({joint + 1}) | {l2} | {cert} | {note} |"
-            )
-    return "\n".join(lines) + "\n"
-
-
-def _plot_overlays(runs: dict[tuple[str, str], RunSeries], robot, figures: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    written = []
-    errors = {key: tracking_errors(run, robot) for key, run in runs.items()}
-
-    def error_plot(keys, label_of, title, name, log=True):
-        keys = [k for k in keys if k in runs]
-        if not keys:
-            return
-        fig, ax = plt.subplots(figsize=(9, 4.5))
-        for key in keys:
-            run = runs[key]
-            norm = np.linalg.norm(errors[key]["tool"], axis=1)
-            ax.plot(run.t_s - run.reference_start_s, norm * 1e3, lw=0.8, label=label_of(key))
-        if log:
-            ax.set_yscale("log")
-        ax.set(xlabel="time since reference start [s]", ylabel="|tool position error| [mm]", title=title)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend()
-        fig.tight_layout()
-        path = figures / name
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path)
-
-    def path_plot(keys, title, name):
-        keys = [k for k in keys if k in runs]
-        if not keys:
-            return
-        fig = plt.figure(figsize=(8, 7))
-        ax = fig.add_subplot(projection="3d")
-        desired = errors[keys[0]]["desired_tool"]
-        ax.plot(*desired.T, "k--", lw=1.2, label="DT (desired)")
-        worst = max(np.abs(errors[k]["tool"]).max() for k in keys)
-        # millimetre deviations vanish on a metre-sized plot: magnify them, and say by how much
-        gain = 10 ** np.floor(np.log10(0.05 / worst)) if worst > 0 else 1.0
-        for key in keys:
-            e = errors[key]
-            shown = e["desired_tool"] - gain * e["tool"]
-            ax.plot(*shown.T, lw=0.9, label=f"{key[0]} (deviation x{gain:g})")
-        ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title=title)
-        ax.legend(loc="upper left", fontsize=8)
-        fig.tight_layout()
-        path = figures / name
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path)
-
-    error_plot(
-        [("nominal", law) for law in LAWS],
-        lambda k: k[1],
-        "Fig. 3: tool error, nominal plant, by law",
-        "fig3_tool_error_by_law.png",
-    )
-    if ("nominal", "ct_hinf") in runs:
-        plot_run(runs[("nominal", "ct_hinf")], robot, figures, "nominal, ct_hinf")
-        written += [figures / "fig3_tool_error.png", figures / "fig4_joint_errors.png"]
-    mass = [(s, "ct_hinf") for s in MASS_SCENARIOS]
-    stiffness = [(s, "ct_hinf") for s in STIFFNESS_SCENARIOS]
-    path_plot(mass, "Fig. 5: tool path under mass uncertainty (ct_hinf)", "fig5_path_mass.png")
-    path_plot(stiffness, "Fig. 6: tool path under stiffness uncertainty (ct_hinf)", "fig6_path_stiffness.png")
-    error_plot(
-        mass, lambda k: k[0], "Fig. 7: tool error under mass uncertainty (ct_hinf)", "fig7_error_mass.png"
-    )
-    error_plot(
-        stiffness,
-        lambda k: k[0],
-        "Fig. 8: tool error under stiffness uncertainty (ct_hinf)",
-        "fig8_error_stiffness.png",
-    )
-    for scenario in MASS_SCENARIOS[1:] + STIFFNESS_SCENARIOS[1:] + ("payload_0kg",):
-        error_plot(
-            [(scenario, law) for law in LAWS],
-            lambda k: k[1],
-            f"tool error, {scenario}, by law",
-            f"error_{scenario}_by_law.png",
-        )
-    return written
-
-
-def animate_missing(runs: Path, series: dict[tuple[str, str], RunSeries], robot) -> None:
-    """The animation of every run that has none (``fjrc-run`` makes one with its figures; runs
-    made before that were not)."""
+def animate_missing(runs: Path, series: dict[RunKey, RunSeries], robot) -> None:
+    """The animation of every run that has none (``fjrc-run`` makes one with its figures; a run
+    made with ``--no-report`` has none)."""
     started, made = time.monotonic(), 0
-    for (scenario, law), run in series.items():
-        path = run_dir(runs, scenario, law) / ANIMATION_FILE
+    for (condition, scenario, law), run in series.items():
+        path = run_dir(runs, scenario, law, condition) / ANIMATION_FILE
         if not path.is_file():
-            animate_run(run, robot, path, f"{scenario}, {law}")
+            under = "" if condition == IDEAL else f", {condition}"
+            animate_run(run, robot, path, f"{scenario}, {law}{under}")
             made += 1
     if made:
         print(
@@ -372,53 +278,6 @@ def animate_missing(runs: Path, series: dict[tuple[str, str], RunSeries], robot)
             f"({time.monotonic() - started:.0f} s)",
             file=sys.stderr,
         )
-
-
-def claims(metrics: dict, corner_stats: dict) -> str:
-    """The paper's claims, checked in numbers."""
-
-    def rms(key: tuple[str, str]) -> float:
-        return metrics[key]["cartesian_error_rms_m"]
-
-    lines = []
-    nominal = metrics.get(("nominal", "ct_hinf"))
-    if ("nominal", "ct_hinf") in corner_stats:
-        c = corner_stats[("nominal", "ct_hinf")]
-        ratio = c["rms_slow_m"] / c["rms_cruise_m"] if c["rms_cruise_m"] > 0 else float("inf")
-        lines.append(
-            "- Errors concentrate at the corners and at start/stop (ct_hinf, nominal): "
-            f"RMS {c['rms_slow_m'] * 1e3:.4f} mm where the tool is slower than {SLOW_SHARE:.0%} of its "
-            f"peak speed, {c['rms_cruise_m'] * 1e3:.4f} mm elsewhere "
-            f"(ratio {ratio:.1f}): {'holds' if ratio > 1 else 'does not hold'}."
-        )
-    soft = metrics.get(("stiffness_minus_30", "ct_hinf"))
-    if nominal and soft:
-        ratio = soft["cartesian_error_rms_m"] / nominal["cartesian_error_rms_m"]
-        lines.append(
-            "- Little change under stiffness uncertainty: RMS at -30 % stiffness / nominal = "
-            f"{ratio:.2f} for ct_hinf"
-            + "".join(
-                f"; {law} {rms(('stiffness_minus_30', law)) / rms(('nominal', law)):.2f}"
-                for law in LAWS[1:]
-                if metrics.get(("stiffness_minus_30", law)) and metrics.get(("nominal", law))
-            )
-            + "."
-        )
-    for scenario in available_scenarios():
-        ours = metrics.get((scenario, "ct_hinf"))
-        if not ours:
-            continue
-        better = [
-            law
-            for law in LAWS[1:]
-            if metrics.get((scenario, law)) and ours["cartesian_error_rms_m"] < rms((scenario, law))
-        ]
-        others = [law for law in LAWS[1:] if metrics.get((scenario, law))]
-        lines.append(
-            f"- {scenario}: ct_hinf has a lower RMS tool error than {len(better)} of {len(others)} "
-            f"baselines ({', '.join(better) or 'none'})."
-        )
-    return "\n".join(lines) + "\n"
 
 
 def _runs(count: int) -> str:
@@ -438,39 +297,77 @@ def _result_words(metrics: dict | None) -> str:
 
 
 def collect(
-    runs: Path, keys: Sequence[tuple[str, str]], make: bool, processes: bool, robot, progress_stream: TextIO
+    runs: Path,
+    keys: Sequence[RunKey],
+    make: bool,
+    processes: bool,
+    robot,
+    progress_stream: TextIO,
+    condition_files: Mapping[str, str | Path] | None = None,
 ) -> tuple[dict, dict, dict]:
-    """Every run's metrics (made first where missing and ``make``), its series and corner statistics."""
-    metrics: dict[tuple[str, str], dict | None] = {}
-    series: dict[tuple[str, str], RunSeries] = {}
-    corner_stats: dict[tuple[str, str], dict[str, float]] = {}
-    steps = [(s, law, make and not (run_dir(runs, s, law) / "metrics.json").is_file()) for s, law in keys]
-    missing = sum(step[2] for step in steps)
+    """Every run's metrics (made first where missing and ``make``), its series and corner statistics,
+    keyed (condition, scenario, law); ``condition_files``: what ``fjrc-run --conditions`` gets for
+    each condition, by its name (default: the name). A run whose metrics lack the torque rate gets
+    it from its bag."""
+    files = condition_files or {}
+    metrics: dict[RunKey, dict | None] = {}
+    series: dict[RunKey, RunSeries] = {}
+    corner_stats: dict[RunKey, dict[str, float]] = {}
+    to_make = [make and not (run_dir(runs, s, law, c) / "metrics.json").is_file() for c, s, law in keys]
+    steps = [(run_label(c, s), law, made) for (c, s, law), made in zip(keys, to_make)]
+    missing = sum(to_make)
     how = "four node processes a run" if processes else "composed in this process"
     print(
         f"fjrc-report: {_runs(len(keys))} into {runs}/: {missing} to make ({how}), {len(keys) - missing} "
-        f"there already; each run's output in {runs}/<scenario>_<law>/logs/",
+        f"there already; each run's output in {runs}/[<condition>/]<scenario>_<law>/logs/",
         file=progress_stream,
         flush=True,
     )
     progress = Progress(steps, progress_stream)
     try:
-        for index, (scenario, law, to_make) in enumerate(steps):
+        for index, key in enumerate(keys):
+            condition, scenario, law = key
             progress.start(index)
-            key = (scenario, law)
-            if to_make:
-                metrics[key] = ensure_run(runs, scenario, law, processes, progress)
+            if to_make[index]:
+                metrics[key] = ensure_run(
+                    runs, scenario, law, processes, progress, condition, files.get(condition)
+                )
             else:
-                file = run_dir(runs, scenario, law) / "metrics.json"
+                file = run_dir(runs, scenario, law, condition) / "metrics.json"
                 metrics[key] = json.loads(file.read_text()) if file.is_file() else None
-            bag = run_dir(runs, scenario, law) / "bag"
+            bag = run_dir(runs, scenario, law, condition) / "bag"
             if metrics[key] is not None and bag.exists():
                 series[key] = load_run(bag, robot.description)
                 corner_stats[key] = corner_statistics(series[key], tracking_errors(series[key], robot))
+                if "torque_rate_rms_percent" not in metrics[key]:
+                    rates = torque_rate_rms_percent(series[key].command_nm)
+                    metrics[key]["torque_rate_rms_percent"] = [
+                        float(r) if np.isfinite(r) else None for r in rates
+                    ]
             progress.finished(_result_words(metrics[key]))
     finally:
         progress.close()
     return metrics, series, corner_stats
+
+
+def _ablation(args, out: Path, terminal: TextIO) -> tuple[str, int]:
+    """The ablation's section of results.md: its runs made (or, ``--collect-only``, those of
+    ``<out>/ablation.json``), their table; "" without ``--ablation``. And how many of its runs
+    raised (their rows say why)."""
+    if not args.ablation:
+        return "", 0
+    practical = Condition.load(args.ablation_of)
+    if args.collect_only:
+        rows, results = collect_ablation(out, practical, args.laws)
+        if results is None:
+            print(f"fjrc-report: no ablation results in {out / ABLATION_RESULTS} to collect", file=terminal)
+            return "", 0
+    else:
+        rows, results = run_ablation(
+            out, practical=practical.path, laws=args.laws, processes=args.ablation_processes, stream=terminal
+        )
+    failed = sum(result["outcome"] == "error" for result in results)
+    return "\n" + ablation_section(rows, results, practical), failed
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -480,6 +377,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--scenarios", nargs="+", default=None, help="default: every scenario in config/scenarios"
     )
     parser.add_argument("--laws", nargs="+", default=list(LAWS))
+    parser.add_argument(
+        "--conditions",
+        nargs="+",
+        default=[IDEAL],
+        metavar="CONDITION",
+        help=f"each a name of config/conditions ({', '.join(available_conditions())}) or a YAML path "
+        f"(default: {IDEAL} only)",
+    )
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument(
         "--in-process",
@@ -502,7 +407,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--scenario-label", default="unknown", help="with --bag: scenario name for metrics.json"
     )
     parser.add_argument("--law-label", default="ct_hinf", help="with --bag: law name for metrics.json")
+    parser.add_argument(
+        "--condition-label", default="unknown", help="with --bag: condition name for metrics.json"
+    )
+    parser.add_argument(
+        "--ablation",
+        action="store_true",
+        help="also each non-ideality of --ablation-of alone, in the ROS-free closed loop (a section of "
+        "results.md; fjrc_controller/experiment/ablation.py)",
+    )
+    parser.add_argument(
+        "--ablation-of", default=PRACTICAL, metavar="CONDITION", help=f"default {PRACTICAL}"
+    )
+    parser.add_argument(
+        "--ablation-processes",
+        type=int,
+        default=ABLATION_PROCESSES,
+        metavar="N",
+        help=f"worker processes of the ablation (default {ABLATION_PROCESSES}; 0: in this process)",
+    )
     args = parser.parse_args(argv)
+    if args.ablation_processes < 0:
+        parser.error("--ablation-processes must be >= 0")
     robot = nominal_robot()
     if args.bag:
         out = args.out or args.bag.parent
@@ -515,7 +441,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (RobotInBagError, OSError) as error:
             print(f"fjrc-report: the robot is not in the bag: {error}", file=sys.stderr)
         run = load_run(args.bag, robot.description)
-        metrics = compute_metrics(run, robot, scenario=args.scenario_label, law=args.law_label)
+        metrics = compute_metrics(
+            run, robot, scenario=args.scenario_label, law=args.law_label, condition=args.condition_label
+        )
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
         title = f"{args.scenario_label}, {args.law_label}"
         for path in [*plot_run(run, robot, out, title), animate_run(run, robot, out / ANIMATION_FILE, title)]:
@@ -525,32 +453,59 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"max {metrics['cartesian_error_max_m'] * 1e3:.4f} mm"
         )
         return 0
+    try:
+        conditions = [Condition.load(name) for name in args.conditions]
+        if args.ablation:
+            Condition.load(args.ablation_of)
+    except ParameterError as error:
+        print(f"fjrc-report: {error}", file=sys.stderr)
+        return 2
+    names = list(dict.fromkeys(condition.name for condition in conditions))
+    if len(names) != len(conditions):
+        print(f"fjrc-report: --conditions names a condition twice: {args.conditions}", file=sys.stderr)
+        return 2
     scenarios = args.scenarios or available_scenarios()
     out = args.out or args.runs
     out.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    keys = [(scenario, law) for scenario in scenarios for law in args.laws]
+    keys = [(condition, scenario, law) for condition in names for scenario in scenarios for law in args.laws]
     # the progress goes to the terminal itself: a run's own output is sent to its log (output_to)
     with os.fdopen(os.dup(2), "w", buffering=1) as terminal:
         try:
             metrics, series, corner_stats = collect(
-                args.runs, keys, not args.collect_only, args.processes, robot, terminal
+                args.runs,
+                keys,
+                not args.collect_only,
+                args.processes,
+                robot,
+                terminal,
+                # as the user named each: a name of config/conditions or a path
+                {condition.name: given for condition, given in zip(conditions, args.conditions)},
             )
+            ablation, ablation_failed = _ablation(args, out, terminal)
         except KeyboardInterrupt:
             print(
                 f"fjrc-report: interrupted; the finished runs stay in {args.runs}/ and are reused next time",
                 file=terminal,
             )
             return INTERRUPTED
-    table = results_table(metrics, scenarios, args.laws)
+    table = results_table(metrics, scenarios, args.laws, names)
     print("fjrc-report: writing the table and the figures", file=sys.stderr, flush=True)
-    figures = _plot_overlays(series, robot, out)
+    figures = [
+        path
+        for condition in names
+        for path in plot_overlays(of_condition(series, condition), robot, out, condition)
+    ]
     animate_missing(args.runs, series, robot)
     text = (
-        "## Results\n\n" + table + "\n### The paper's claims, in numbers\n\n" + claims(metrics, corner_stats)
+        "## Results\n\n"
+        + table
+        + "\n### The paper's claims, in numbers\n\n"
+        + claims_section(metrics, corner_stats, names)
+        + ablation
     )
     (out / "results.md").write_text(text)
-    corners = {f"{s}/{law}": v for (s, law), v in corner_stats.items()}
+    corners = {f"{run_label(c, s)}/{law}": v for (c, s, law), v in corner_stats.items()}
     (out / "corner_statistics.json").write_text(json.dumps(corners, indent=2))
     print(text)
     print(
@@ -559,5 +514,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     missing = [key for key, value in metrics.items() if value is None]
     if missing:
-        print(f"fjrc-report: no result for {', '.join(f'{s}/{law}' for s, law in missing)}", file=sys.stderr)
-    return 1 if missing else 0
+        listed = ", ".join(f"{run_label(c, s)}/{law}" for c, s, law in missing)
+        print(f"fjrc-report: no result for {listed}", file=sys.stderr)
+    if ablation_failed:
+        print(f"fjrc-report: {_runs(ablation_failed)} of the ablation raised: see its table", file=sys.stderr)
+    return 1 if missing or ablation_failed else 0

@@ -3,7 +3,8 @@
 Starts the recorder, the simulator, the trajectory node and the controller as four
 processes, the way a user types ``ros2 run`` in four terminals (``--in-process``: the
 same nodes in one process and one executor; ``--foxglove``: with ``fjrc-foxglove``, the run
-live in Foxglove), waits for the simulator to reach the end
+live in Foxglove), under a condition of ``config/conditions/`` (``--conditions``, ``ideal`` by
+default), waits for the simulator to reach the end
 of the scenario, stops the others (SIGINT, then SIGTERM, then SIGKILL after timeouts),
 and writes ``metrics.json`` and the figures from the bag. Exit code: non-zero if any
 node failed or the run diverged.
@@ -32,7 +33,15 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from fjrc_controller.experiment.idle_poll import IdlePollers
-from fjrc_controller.experiment.scenario import SETTLE_AFTER_REFERENCE_S, Scenario, available_scenarios
+from fjrc_controller.experiment.scenario import (
+    IDEAL,
+    SETTLE_AFTER_REFERENCE_S,
+    Condition,
+    Scenario,
+    available_conditions,
+    available_scenarios,
+    run_subdir,
+)
 from fjrc_msgs_bridge.parameters import ParameterError, config_dir
 from fjrc_msgs_bridge.runtime.dds import use_dds_profile, use_isolated_domain
 from fjrc_msgs_bridge.runtime.executor import make_executor
@@ -85,28 +94,36 @@ class RunPlan:
     out_dir: Path
     duration_s: float
     run_parameter_file: Path
+    condition: Condition
 
     @property
     def bag_dir(self) -> Path:
         return self.out_dir / "bag"
 
-    def ros_args(self, spec: NodeSpec) -> list[str]:
+    def parameter_files(self, spec: NodeSpec) -> list[Path]:
+        """The node's files in the order they apply (a later one wins): its own, the condition's,
+        the scenario's, the run's. A node the condition has no block for takes nothing from it."""
         files = [config_dir() / "robot.yaml"] + [config_dir() / f for f in spec.parameter_files]
-        files += [self.scenario.path, self.run_parameter_file]
+        return files + [self.condition.path, self.scenario.path, self.run_parameter_file]
+
+    def ros_args(self, spec: NodeSpec) -> list[str]:
+        files = self.parameter_files(spec)
         args = ["--ros-args"]
         for path in files:
             args += ["--params-file", str(path)]
         return args
 
 
-def planned_reference(scenario: Scenario):
-    """The reference the trajectory node will publish in this scenario, planned offline."""
+def planned_reference(scenario: Scenario, condition: Condition | None = None):
+    """The reference the trajectory node will publish in this scenario (under ``condition``: a
+    condition has no trajectory block, so it plans the same), planned offline."""
     # the planner and the robot model (pinocchio: about 0.5 s to import) only once a run is planned
     from fjrc_controller.trajectory.planner import plan_from_files
     from fjrc_msgs_bridge.parameters import load_parameter_files
     from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
-    files = [config_dir() / "robot.yaml", config_dir() / "trajectory.yaml", scenario.path]
+    files = [config_dir() / "robot.yaml", config_dir() / "trajectory.yaml"]
+    files += ([] if condition is None else [condition.path]) + [scenario.path]
     parameters = load_parameter_files(files, "fjrc_trajectory")
     robot = FlexibleJointRobot.build(RobotDescription.from_parameters(parameters))
     start_delay_s = float(parameters.get("start_delay_s", 0.0))
@@ -133,14 +150,16 @@ def plan_run(
     duration_s: float | None,
     loop_cpu: int | None = None,
     foxglove_port: int | None = None,
+    condition_name: str = IDEAL,
 ) -> RunPlan:
     scenario = Scenario.load(scenario_name)
+    condition = Condition.load(condition_name)
     law = law or scenario.law
     out_dir = out_dir.resolve()
     if (out_dir / "bag").exists():
         raise FileExistsError(f"{out_dir / 'bag'} exists: choose another --out or remove it")
     out_dir.mkdir(parents=True, exist_ok=True)
-    planned, start_delay_s = planned_reference(scenario)
+    planned, start_delay_s = planned_reference(scenario, condition)
     if duration_s is None:
         duration_s = start_delay_s + planned.duration_s + SETTLE_AFTER_REFERENCE_S
     run_file = out_dir / "run_parameters.yaml"
@@ -163,7 +182,7 @@ def plan_run(
             {node: {"ros__parameters": values} for node, values in parameters.items()}, sort_keys=False
         )
     )
-    return RunPlan(scenario, law, out_dir, float(duration_s), run_file)
+    return RunPlan(scenario, law, out_dir, float(duration_s), run_file, condition)
 
 
 class _LoggedProcess:
@@ -364,7 +383,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--scenario", default="nominal", help=f"one of {', '.join(available_scenarios())} or a YAML path"
     )
     parser.add_argument("--law", help="control law (default: the scenario's)")
-    parser.add_argument("--out", type=Path, help="output directory (default runs/<scenario>_<law>)")
+    parser.add_argument(
+        "--conditions",
+        default=IDEAL,
+        metavar="CONDITION",
+        help=f"how the plant is measured and driven: one of {', '.join(available_conditions())} "
+        f"(config/conditions/) or a YAML path (default {IDEAL})",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        help="output directory (default runs/<scenario>_<law>, under another condition "
+        "runs/<condition>/<scenario>_<law>)",
+    )
     parser.add_argument("--duration", type=float, help="sim seconds to run (default: the reference plus 1 s)")
     parser.add_argument("--in-process", action="store_true", help="all nodes in this process, one executor")
     parser.add_argument("--timeout", type=float, default=900.0, help="wall-time limit in s (default 900)")
@@ -399,9 +430,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     nodes = NODES[:1] + (FOXGLOVE,) + NODES[1:] if args.foxglove else NODES
     try:
         scenario = Scenario.load(args.scenario)
+        condition = Condition.load(args.conditions)
         law = args.law or scenario.law
-        out = args.out or Path("runs") / f"{scenario.name}_{law}"
-        plan = plan_run(args.scenario, law, out, args.duration, args.loop_cpu, args.foxglove_port)
+        out = args.out or Path("runs") / run_subdir(scenario.name, law, condition.name)
+        plan = plan_run(
+            args.scenario, law, out, args.duration, args.loop_cpu, args.foxglove_port, args.conditions
+        )
         if law == "ct_hinf":
             # the synthesis (cvxpy: about 4 s to import) only for the law that needs its certificate
             from fjrc_controller.synthesis.cli import default_parameter_files, ensure_certificate
@@ -416,7 +450,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     use_dds_profile()  # for the nodes it starts, and its own in-process ones
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     print(
-        f"fjrc-run: {plan.scenario.name} with {plan.law}, {plan.duration_s:.2f} s of sim time "
+        f"fjrc-run: {plan.scenario.name} with {plan.law}, condition {plan.condition.name}, "
+        f"{plan.duration_s:.2f} s of sim time "
         f"-> {plan.out_dir} "
         f"(ROS_DOMAIN_ID {domain}{', idle polling' if args.idle_poll else ''}"
         f"{'' if args.loop_cpu is None else f', loop on CPU {args.loop_cpu}'})"
@@ -441,6 +476,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"fjrc-run: interrupted; nodes stopped, bag finished in {plan.bag_dir}", file=sys.stderr)
         return 130
+    except ParameterError as error:  # in-process, a node refused its parameters (over processes: exit code)
+        print(f"fjrc-run: {error}", file=sys.stderr)
+        return 2
     wall_s = time.monotonic() - started
     # the robot model (pinocchio: about 0.5 s to import) only once there is a bag to draw it in
     from fjrc_controller.recording.robot_in_bag import RobotInBagError, add_configured_robot_to_bag
@@ -464,7 +502,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from fjrc_controller.experiment.metrics import stop_note, write_run_results
 
         metrics = write_run_results(
-            plan.bag_dir, plan.out_dir, scenario=plan.scenario.name, law=plan.law, status=status
+            plan.bag_dir,
+            plan.out_dir,
+            scenario=plan.scenario.name,
+            law=plan.law,
+            condition=plan.condition.name,
+            status=status,
         )
         print(
             f"fjrc-run: {metrics['duration_s']:.2f} s simulated ({metrics['duration_s'] / wall_s:.2f}x real "

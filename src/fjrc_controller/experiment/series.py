@@ -3,6 +3,12 @@
 Everything comes from the bag (states, commands, the reference as sent, controller
 internals, node counters) plus the nominal robot model of ``config/robot.yaml`` for
 forward kinematics, so a replayed or shared bag gives the same numbers and plots.
+
+The states measured are the simulator's true ones, ``/sim/true_joint_states`` and
+``/sim/true_motor_states``, when the bag has them; a bag without them (another simulator's, a
+real robot's) has only what the drives reported, ``/joint_states`` and ``/motor_states``, and is
+measured on those. ``RunSeries.state_source`` names the topic used; the link states the
+controller was given (``/joint_states``) stay in the series as ``measured_*``.
 """
 
 from __future__ import annotations
@@ -23,6 +29,11 @@ from fjrc_msgs_bridge.parameters import config_dir, load_parameter_files
 from fjrc_msgs_bridge.trajectory import knots_from_msg
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
+MEASURED_JOINT_TOPIC = "/joint_states"  # what the controller reads
+MEASURED_MOTOR_TOPIC = "/motor_states"
+TRUE_JOINT_TOPIC = "/sim/true_joint_states"  # the simulator's true state, for measurement only
+TRUE_MOTOR_TOPIC = "/sim/true_motor_states"
+
 
 @dataclass
 class RunSeries:
@@ -41,6 +52,18 @@ class RunSeries:
     counters: dict[str, dict[str, float]] = field(default_factory=dict)
     status_messages: dict[str, str] = field(default_factory=dict)  # node -> its last /diagnostics message
     damage: str | None = None
+    state_source: str = MEASURED_JOINT_TOPIC  # the topic of t_s, q, v (and its motor twin: theta, ...)
+    # the link states the controller was given (/joint_states), at their own stamps; None: the
+    # same as t_s, q, v (state_source is /joint_states)
+    measured_t_s: np.ndarray | None = None
+    measured_q: np.ndarray | None = None
+    measured_v: np.ndarray | None = None
+
+    def controller_view(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t_s, q, v) of the link states the controller was given (/joint_states)."""
+        if self.measured_t_s is None:
+            return self.t_s, self.q, self.v
+        return self.measured_t_s, self.measured_q, self.measured_v
 
     def reference_at(self, t_s: np.ndarray) -> np.ndarray:
         """q_d at sim times ``t_s``, (N, 6)."""
@@ -52,6 +75,15 @@ def _decode(messages, type_name: str):
     return [deserialize_message(m.data, cls) for m in messages]
 
 
+def _states(bag, topic: str, decoder: JointStateDecoder) -> list:
+    """The JointStates of ``topic``, one per stamp (the last), in stamp order: the simulator
+    re-publishes its initial state until the first command."""
+    unique = {}
+    for sample in (decoder.decode(m) for m in _decode(bag.of_topic(topic), "sensor_msgs/msg/JointState")):
+        unique[sample.stamp_ns] = sample
+    return [unique[k] for k in sorted(unique)]
+
+
 def load_run(bag_path: str | Path, robot_description: RobotDescription | None = None) -> RunSeries:
     description = robot_description or RobotDescription.from_parameters(
         load_parameter_files([config_dir() / "robot.yaml"], "fjrc_report")
@@ -59,26 +91,30 @@ def load_run(bag_path: str | Path, robot_description: RobotDescription | None = 
     names = description.joint_names
     bag = read_bag(bag_path)
     decoder = JointStateDecoder(names)
-    links = [decoder.decode(m) for m in _decode(bag.of_topic("/joint_states"), "sensor_msgs/msg/JointState")]
-    motors = {
-        s.stamp_ns: s
-        for s in (decoder.decode(m) for m in _decode(bag.of_topic("/motor_states"), "sensor_msgs/msg/JointState"))
-    }
-    # the simulator re-publishes its initial state until the first command: keep one per stamp
-    unique = {}
-    for sample in links:
-        unique[sample.stamp_ns] = sample
-    links = [unique[k] for k in sorted(unique)]
+    true_state = bool(bag.of_topic(TRUE_JOINT_TOPIC))
+    joint_topic, motor_topic = (
+        (TRUE_JOINT_TOPIC, TRUE_MOTOR_TOPIC) if true_state else (MEASURED_JOINT_TOPIC, MEASURED_MOTOR_TOPIC)
+    )
+    links = _states(bag, joint_topic, decoder)
+    motors = {s.stamp_ns: s for s in _states(bag, motor_topic, decoder)}
     if not links:
-        raise ValueError(f"{bag_path}: no /joint_states recorded")
+        raise ValueError(f"{bag_path}: no {joint_topic} recorded")
+    # the controller's view: decoded again only where it differs from the measured state
+    measured = _states(bag, MEASURED_JOINT_TOPIC, decoder) if true_state else None
+    shape = (-1, len(names))
     nan = np.full(len(names), np.nan)
-    trajectories = _decode(bag.of_topic("/effort_controller/joint_trajectory"), "trajectory_msgs/msg/JointTrajectory")
+    trajectories = _decode(
+        bag.of_topic("/effort_controller/joint_trajectory"), "trajectory_msgs/msg/JointTrajectory"
+    )
     if not trajectories:
         raise ValueError(f"{bag_path}: no reference on /effort_controller/joint_trajectory")
     knots = knots_from_msg(trajectories[-1], names)
     start_s, reference = knots.start_s, reference_from_knots(knots)
     commands = _decode(bag.of_topic("/effort_controller/commands"), "std_msgs/msg/Float64MultiArray")
-    internals = [internals_from_msg(m) for m in _decode(bag.of_topic("/effort_controller/internals"), "std_msgs/msg/Float64MultiArray")]
+    internals = [
+        internals_from_msg(m)
+        for m in _decode(bag.of_topic("/effort_controller/internals"), "std_msgs/msg/Float64MultiArray")
+    ]
     signal_names = list(internals[0][1]) if internals else []
     counters: dict[str, dict[str, float]] = {}
     status_messages: dict[str, str] = {}
@@ -101,6 +137,10 @@ def load_run(bag_path: str | Path, robot_description: RobotDescription | None = 
         counters=counters,
         status_messages=status_messages,
         damage=bag.damage,
+        state_source=joint_topic,
+        measured_t_s=None if measured is None else np.array([s.stamp_s for s in measured]),
+        measured_q=None if measured is None else np.array([s.position for s in measured]).reshape(shape),
+        measured_v=None if measured is None else np.array([s.velocity for s in measured]).reshape(shape),
     )
 
 

@@ -1,0 +1,38 @@
+# The practical condition: the plant as a drive cabinet of this robot class measures and drives
+# it. Layered after each node's own files and before the scenario's
+# (fjrc_controller/experiment/scenario.py), so it composes with any scenario of config/scenarios/.
+# The keys and their models: config/simulator.yaml (sensors.*, friction.*, actuation_delay_periods).
+fjrc_sim:
+  ros__parameters:
+    sensors:
+      # counts per motor revolution: a typical absolute motor encoder of this robot class (2^20);
+      # the link-side resolution of theta is 2 pi / (counts x gear ratio)
+      motor_encoder_counts_per_rev: 1048576
+      # counts per link revolution: the secondary (link-side) encoder (2^22)
+      link_encoder_counts_per_rev: 4194304
+      # Gaussian, RMS in counts, added before the reading is rounded to whole counts
+      noise_rms_counts: 0.5
+      # the drives' velocity: the backward difference of the quantized positions over the control
+      # period, through a first-order low-pass of this cut-off (half the 1 kHz control rate)
+      velocity: drive_estimate
+      velocity_cutoff_hz: 500.0
+    # the command computed from the state of period k drives period k + 1: a controller that
+    # answers within its period, its command applied at the next period's start
+    actuation_delay_periods: 1
+    friction:
+      # Nm, link side: about 2 % of each axis's peak torque on the default path
+      # ([1348, 7175, 3662, 114, 156, 20.5] Nm: fjrc-report, nominal, ct_hinf)
+      coulomb_nm: [30.0, 150.0, 75.0, 3.0, 3.0, 0.5]
+      # Nm, 1.5 x the Coulomb level: breakaway above sliding friction
+      static_nm: [45.0, 225.0, 112.5, 4.5, 4.5, 0.75]
+      # rad/s: the Stribeck velocity, where the static excess has decayed to 1/e
+      stribeck_velocity_rad_s: 0.05
+      # Nm s/rad: 5 % of the motor damping D of config/robot.yaml ([800, 800, 500, 60, 60, 25]),
+      # the viscous part the controller's model does not know
+      viscous_nm_s_per_rad: [40.0, 40.0, 25.0, 3.0, 3.0, 1.25]
+      # rad/s: the width of the smooth sign tanh(w / w_eps)
+      sign_velocity_rad_s: 1.0e-4
+# The controller's parameters for this condition (gains tuned for it, a nominal friction model to
+# compensate) come with the tuning; until then the controller runs with config/controller.yaml's.
+fjrc_controller:
+  ros__parameters: {}
