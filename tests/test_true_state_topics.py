@@ -12,9 +12,11 @@ from std_msgs.msg import Float64MultiArray
 from support.lockstep import NAMES, TEST_QOS, controller_node, simulator_node
 from support.tolerances import gamma
 
+from fjrc_controller.experiment import run
 from fjrc_msgs_bridge.commands import command_msg
 from fjrc_msgs_bridge.joint_state import JointSample, JointStateDecoder
 from fjrc_msgs_bridge.parameters import flatten
+from fjrc_sim import node as sim_node
 from fjrc_sim.node import (
     COMMAND_TOPIC,
     JOINT_STATES_TOPIC,
@@ -139,3 +141,14 @@ def test_the_controller_subscribes_the_measured_state_and_never_the_true_one(ros
     assert sim.count_subscribers(TRUE_JOINT_STATES_TOPIC) == 0
     assert sim.count_subscribers(TRUE_MOTOR_STATES_TOPIC) == 0
     assert sim.count_publishers(TRUE_JOINT_STATES_TOPIC) == 1
+
+
+def test_fjrc_run_waits_for_the_recorder_to_record_every_state_topic():
+    """fjrc-run names the simulator's topics as strings (module import cost): they are the node's."""
+    names = (
+        sim_node.JOINT_STATES_TOPIC,
+        sim_node.MOTOR_STATES_TOPIC,
+        sim_node.TRUE_JOINT_STATES_TOPIC,
+        sim_node.TRUE_MOTOR_STATES_TOPIC,
+    )
+    assert set(run.STATE_TOPICS) == set(names)

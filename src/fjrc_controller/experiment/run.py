@@ -247,7 +247,9 @@ class _LoggedProcess:
 # the commands 0.5 s after the simulator had finished). Once it has, the writers' transient-local
 # history brings it all, and each node stops only once its subscribers have taken everything
 # (fjrc_msgs_bridge.runtime.delivery.deliver_pending).
-STATE_TOPICS = ("/joint_states", "/motor_states")
+# the simulator node's measured and true states (fjrc_sim.node's *_TOPIC names; importing it here would
+# import pinocchio before anything is planned)
+STATE_TOPICS = ("/joint_states", "/motor_states", "/sim/true_joint_states", "/sim/true_motor_states")
 OUTPUT_TOPICS = (
     "/effort_controller/commands",
     "/effort_controller/internals",

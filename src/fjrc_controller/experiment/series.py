@@ -27,12 +27,13 @@ from fjrc_msgs_bridge.internals import internals_from_msg
 from fjrc_msgs_bridge.joint_state import JointStateDecoder
 from fjrc_msgs_bridge.parameters import config_dir, load_parameter_files
 from fjrc_msgs_bridge.trajectory import knots_from_msg
+from fjrc_sim.node import TRUE_JOINT_STATES_TOPIC, TRUE_MOTOR_STATES_TOPIC
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 MEASURED_JOINT_TOPIC = "/joint_states"  # what the controller reads
 MEASURED_MOTOR_TOPIC = "/motor_states"
-TRUE_JOINT_TOPIC = "/sim/true_joint_states"  # the simulator's true state, for measurement only
-TRUE_MOTOR_TOPIC = "/sim/true_motor_states"
+TRUE_JOINT_TOPIC = TRUE_JOINT_STATES_TOPIC  # the simulator's true state, for measurement only
+TRUE_MOTOR_TOPIC = TRUE_MOTOR_STATES_TOPIC
 
 
 @dataclass
