@@ -51,7 +51,7 @@ from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 LAWS = ("ct_hinf", "ct_rigid", "pd_gravity", "singular_perturbation")
 ALPHAS = (1.0, 0.7, 0.5, 0.35, 0.25)
-FAST_FACTORS = (1.0, 2.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.1, 0.05, 0.02)
+FAST_FACTORS = (1.0, 4.0, 2.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.1, 0.05, 0.02)
 DAMPING_CAP = 0.1  # poles damped better than this do not count in the objective
 
 
