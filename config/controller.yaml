@@ -20,10 +20,26 @@ fjrc_controller:
     # (lockstep) or the drives hold the motors (realtime). A controller restarted mid-run that gives
     # up before the reference arrives holds an arm that may still be moving along it.
     startup_wait_s: 5.0
-    # SCHED_FIFO priority of the node's threads, 0-99, 0 = normal scheduling. For realtime runs (50,
-    # as the simulator's realtime_thread_priority): the node then sleeps between states. Not for
-    # lockstep, where it computes flat out with the simulator and would take a CPU from the rest.
+    # 0-99: SCHED_FIFO priority of the node's threads once the simulator says its loop is realtime
+    # (latched on /fjrc_sim/mode), 0 = never: a realtime loop gets it without configuring the
+    # controller, and the node starts at once, at thread_priority, whatever the loop. Back to
+    # thread_priority if the simulator says lockstep (a restart in another mode). The pace of the
+    # states cannot tell: a lockstep loop can run at about real time. The process needs the right
+    # to it, else it warns once and runs at normal priority: an rtprio limit of at least this for
+    # the user ("<user> - rtprio 99" in /etc/security/limits.conf, then log in again; `ulimit -r`
+    # shows it) or CAP_SYS_NICE (a container: --cap-add=SYS_NICE).
+    realtime_thread_priority: 50
+    # 0-99: SCHED_FIFO priority the node takes at start whatever the loop, 0 = normal scheduling:
+    # for a drive that does not say its mode. Not for lockstep, where the node computes flat out
+    # with the simulator and would take a CPU from the rest.
     thread_priority: 0
+    latency:
+      # s, from 100 control periods to 60 s: the rolling window of the latency figures
+      # (fjrc_msgs_bridge.runtime.latency.StateAge) of a loop the simulator does not say is
+      # lockstep: per tick, the state's age when its command goes out and the computation time
+      # on /effort_controller/latency; over the window, the 99th percentile and the missed
+      # periods (skipped states, late answers) on /diagnostics.
+      window_s: 1.0
     # SCHED_BATCH for the node's threads: woken by a state, they do not preempt the thread running
     # on their CPU (fjrc_msgs_bridge.runtime.scheduling.ThreadPlacement). With cpu_affinity: [n] (the
     # CPUs the threads may use; absent: any, as ros2_control's controller_manager parameter) and

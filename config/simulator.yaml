@@ -42,10 +42,19 @@ fjrc_sim:
     # s, > 0, realtime mode: with no command for this long (wall time) the drives hold the motors
     command_timeout_s: 0.05
     # 0-99, realtime mode: SCHED_FIFO priority of the node's threads (0 = normal scheduling), as
-    # ros2_control's controller manager takes 50 for its loop; needs CAP_SYS_NICE or an rtprio
-    # limit, else a warning (docs/performance.md: what it buys). Not in lockstep: that loop
-    # computes flat out and would take a CPU from everything else.
+    # ros2_control's controller manager takes 50 for its loop (docs/performance.md: what it buys).
+    # Not in lockstep: that loop computes flat out and would take a CPU from everything else.
+    # The process needs the right to it, else it warns once and runs at normal priority: an rtprio
+    # limit of at least this for the user ("<user> - rtprio 99" in /etc/security/limits.conf, then
+    # log in again; `ulimit -r` shows it) or CAP_SYS_NICE (a container: --cap-add=SYS_NICE).
     realtime_thread_priority: 50
+    latency:
+      # s, from 100 control periods to 60 s, realtime mode: the rolling window of the command-age
+      # figures (fjrc_msgs_bridge.runtime.latency): per period, the age of the command in force
+      # (periods since the state it answers) and whether a fresh one arrived, on
+      # /fjrc_sim/command_latency; over the window, the 99th percentile and the periods without a
+      # fresh command, on /diagnostics. Lockstep measures nothing: there every age is 0.
+      window_s: 1.0
     # SCHED_BATCH and cpu_affinity: as in controller.yaml (fjrc-run --loop-cpu sets both); in
     # realtime mode realtime_thread_priority replaces the batch policy
     batch_scheduling: false

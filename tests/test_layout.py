@@ -34,6 +34,8 @@ ROS_FREE = (
     "fjrc_msgs_bridge.limits",
     "fjrc_msgs_bridge.parameters",
     "fjrc_msgs_bridge.plausibility",
+    "fjrc_msgs_bridge.runtime.latency",
+    "fjrc_msgs_bridge.runtime.scheduling",
     "fjrc_sim.link_frames",
     "fjrc_sim.modes",
     "fjrc_sim.plant",

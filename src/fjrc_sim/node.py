@@ -25,7 +25,16 @@ torque), all stamped in simulated time, and its counters on
   From the first command on, the node also measures the loop (:class:`RealtimeLoopStats`,
   published with the counters): a period misses its deadline when no command answering the
   state published at its start has arrived by the next tick; the latency of a command is the
-  wall time from the publication of the state it answers to its receipt here.
+  wall time from the publication of the state it answers to its receipt here. And per period,
+  the age of the command in force (``fjrc_msgs_bridge.runtime.latency.CommandAge``: the
+  period's index minus that of the state the command answers, 0 when it answers the state the
+  period starts from; periods without a fresh command), published on
+  ``/fjrc_sim/command_latency`` (``fjrc_msgs_bridge.scalars``, the figures
+  ``COMMAND_AGE_FIGURES``) and, over the last ``latency.window_s``, with the counters. In
+  lockstep every command answers the state it advances from (age 0): nothing is measured.
+
+The node says its mode (``lockstep`` or ``realtime``, std_msgs/String) on the latched
+``/fjrc_sim/mode``: the controller's scheduling follows it (``realtime_thread_priority`` there).
 
 A command of the wrong length or with a non-finite value is rejected (counted per check,
 warned about at most once a second) and the last good one stays. A diverged state is never
@@ -52,12 +61,13 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 
 from fjrc_msgs_bridge.commands import CommandDecoder
 from fjrc_msgs_bridge.diagnostics import ERROR, OK, WARN, diagnostics_msg
 from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.parameters import ParameterError, ParameterReader, load_parameter_files
+from fjrc_msgs_bridge.runtime.latency import COMMAND_AGE_FIGURES, WINDOW_KEY, CommandAge, window_periods
 from fjrc_msgs_bridge.runtime.node import (
     LogThrottle,
     StopRequest,
@@ -65,7 +75,8 @@ from fjrc_msgs_bridge.runtime.node import (
     node_parameters,
     run_node,
 )
-from fjrc_msgs_bridge.runtime.scheduling import ThreadPlacement, use_fifo_scheduling
+from fjrc_msgs_bridge.runtime.scheduling import LOOP_MODE_TOPIC, ThreadPlacement, use_fifo_scheduling
+from fjrc_msgs_bridge.scalars import ScalarsEncoder
 from fjrc_msgs_bridge.serialized import ClockLayout, JointStateLayout
 from fjrc_sim.modes import elastic_modes, format_modes
 from fjrc_sim.robot import N_JOINTS, RobotDescription
@@ -82,6 +93,7 @@ from fjrc_sim.simulator import (
 PARAMETER_FILES = ["simulator.yaml"]
 PUBLISHER_DEPTH = 10_000  # states kept for slow subscribers (the recorder): 10 s at 1 kHz, ~3 MB a topic
 COMMAND_TOPIC = "/effort_controller/commands"
+COMMAND_LATENCY_TOPIC = "/fjrc_sim/command_latency"
 
 
 class RealtimeLoopStats:
@@ -132,18 +144,22 @@ class RealtimeLoopStats:
         self._latest_ns = stamp_ns
         self._latest_answered = False
 
-    def command(self, answers_ns: int | None, wall_s: float) -> None:
+    def command(self, answers_ns: int | None, wall_s: float) -> tuple[int, float]:
+        """(the stamp the command answers, its latency in s, NaN if its state is not remembered)."""
         if self._first_command_s is None:
             self._first_command_s = wall_s
         self.commands += 1
         stamp = self._latest_ns if answers_ns is None else answers_ns
         slot = (stamp // self._period_ns) % self.RING
+        latency_s = float("nan")
         if stamp >= 0 and self._ring_stamps[slot] == stamp:
-            self._latency_bins[self._bin(wall_s - self._ring_walls[slot])] += 1
+            latency_s = wall_s - self._ring_walls[slot]
+            self._latency_bins[self._bin(latency_s)] += 1
         else:
             self._latency_bins[self.BINS] += 1
         if stamp == self._latest_ns:
             self._latest_answered = True
+        return stamp, latency_s
 
     @classmethod
     def _percentile_us(cls, bins: np.ndarray, q: float) -> float:
@@ -178,19 +194,21 @@ class RealtimeLoopStats:
 
 def read_node_configuration(
     params: Mapping[str, Any],
-) -> tuple[SimulatorConfig, RobotDescription, ThreadPlacement]:
-    """As :func:`fjrc_sim.simulator.read_configuration`, the simulator keeps wall time, and
-    where the node's threads run."""
+) -> tuple[SimulatorConfig, RobotDescription, ThreadPlacement, int]:
+    """As :func:`fjrc_sim.simulator.read_configuration`, the simulator keeps wall time, where
+    the node's threads run, and the latency window in control periods."""
     if params.get("use_sim_time", False) is not False:
         raise ParameterError(f"{NODE_NAME}: 'use_sim_time' must be false: the simulator publishes /clock")
     config, description = read_configuration(params)
-    return config, description, ThreadPlacement.from_parameters(ParameterReader(params, NODE_NAME))
+    read = ParameterReader(params, NODE_NAME)
+    window = window_periods(read.number(WINDOW_KEY), config.control_period_s, WINDOW_KEY, NODE_NAME)
+    return config, description, ThreadPlacement.from_parameters(read), window
 
 
 class SimulatorNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, automatically_declare_parameters_from_overrides=True, **kwargs)
-        self.config, description, placement = read_node_configuration(node_parameters(self))
+        self.config, description, placement, window = read_node_configuration(node_parameters(self))
         self.sim = Simulator(self.config, description)
         self.rejected: Counter[str] = Counter()
         self._log = LogThrottle()
@@ -226,11 +244,18 @@ class SimulatorNode(Node):
         self.republished_states = 0
         self.stale_commands = 0
         self.realtime_stats: RealtimeLoopStats | None = None
+        self.command_age: CommandAge | None = None
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._mode_pub = self.create_publisher(String, LOOP_MODE_TOPIC, latched)
+        self._mode_pub.publish(String(data=self.config.mode))
         placed = placement.apply()
         if placed:
             self.get_logger().info(placed)
         if self.config.mode == "realtime":
             self.realtime_stats = RealtimeLoopStats(self.config.control_period_ns)
+            self.command_age = CommandAge(self.config.control_period_ns, window)
+            self._latency_msg = ScalarsEncoder(COMMAND_AGE_FIGURES)
+            self._latency_pub = self.create_publisher(Float64MultiArray, COMMAND_LATENCY_TOPIC, outputs)
             if self.config.realtime_thread_priority:
                 refused = use_fifo_scheduling(self.config.realtime_thread_priority)
                 if refused:
@@ -263,7 +288,7 @@ class SimulatorNode(Node):
             return
         if self.realtime_stats is not None:
             now_s = time.monotonic()
-            self.realtime_stats.command(answers_ns, now_s)
+            self.command_age.received(*self.realtime_stats.command(answers_ns, now_s))
             self.sim.submit(command, now_s)
             return
         if answers_ns is not None and answers_ns != self.sim.time_ns:
@@ -273,7 +298,11 @@ class SimulatorNode(Node):
 
     def _on_realtime_tick(self) -> None:
         self.realtime_stats.tick(time.monotonic())
+        period, holds = self.sim.step_count, self.sim.hold_periods
         self._advance(None)
+        stepped = self.sim.step_count == period + 1  # no period runs once stopped (the end, a divergence)
+        if stepped and self.command_age.applied(period, commanded=self.sim.hold_periods == holds):
+            self._latency_pub.publish(self._latency_msg.encode(self.command_age.figures(period)))
 
     def _republish_if_stalled(self) -> None:
         if self.sim.step_count == self._step_at_last_republish_check and not self._stopped:
@@ -351,6 +380,7 @@ class SimulatorNode(Node):
         values["stale_commands"] = self.stale_commands
         if self.realtime_stats is not None:
             values.update(self.realtime_stats.counters())
+            values.update(self.command_age.counters())
         return values
 
     def _publish_diagnostics(self, level: bytes | None = None, message: str = "") -> None:
@@ -371,7 +401,7 @@ def print_modes(argv: Sequence[str]) -> int:
     ours, ros_args = parser.parse_known_args(argv)
     files = [ros_args[i + 1] for i, arg in enumerate(ros_args[:-1]) if arg == "--params-file"]
     try:
-        config, description, _ = read_node_configuration(
+        config, description, _, _ = read_node_configuration(
             load_parameter_files(files or default_parameter_files(PARAMETER_FILES), NODE_NAME)
         )
         q = config.initial_q_rad

@@ -43,6 +43,7 @@ from fjrc_msgs_bridge.parameters import (
     config_dir,
     load_parameter_files,
 )
+from fjrc_msgs_bridge.runtime.latency import WINDOW_KEY
 from fjrc_sim.modes import (
     RK4_ACCURATE_OMEGA_H,
     highest_angular_frequency,
@@ -161,11 +162,12 @@ class SimulatorConfig:
 
 def read_configuration(params: Mapping[str, Any]) -> tuple[SimulatorConfig, RobotDescription]:
     """Simulator configuration and robot description from the node's flat parameters;
-    any parameter neither reads is rejected by name."""
+    any parameter neither reads is rejected by name, but the node's own (thread placement, the
+    latency window), which the node reads."""
     read = ParameterReader(params, NODE_NAME)
     description = RobotDescription.from_parameters(read)
     config = SimulatorConfig.from_parameters(read)
-    read.reject_unknown(THREAD_PLACEMENT_KEYS)
+    read.reject_unknown((*THREAD_PLACEMENT_KEYS, WINDOW_KEY))
     return config, description
 
 

@@ -15,6 +15,18 @@ stalls, e.g. after a lost command or a controller restart) is not computed again
 computed for it is sent again (``duplicate_states``), so a lockstep loop resumes and the law
 sees each state once. Each command says which state it answers (``fjrc_msgs_bridge.commands``).
 
+Latency: unless the simulator says its loop is lockstep (where the law computes on every state
+before the loop goes on), each tick measures the age of its state when the command goes out,
+from the quickest recent delivery, and the computation time
+(``fjrc_msgs_bridge.runtime.latency.StateAge``), published per tick on
+``/effort_controller/latency`` (``fjrc_msgs_bridge.scalars``, the figures ``STATE_AGE_FIGURES``)
+and over the last ``latency.window_s`` with the counters.
+
+Scheduling: ``thread_priority`` (SCHED_FIFO) at start; ``realtime_thread_priority`` once the
+simulator says, on the latched ``/fjrc_sim/mode``, that the loop is realtime (back to
+``thread_priority`` if it says lockstep). A refusal (no rtprio limit, no CAP_SYS_NICE) is said
+once, with what to configure, and the node runs on at normal priority.
+
 Start: for up to ``startup_wait_s`` (wall) after start-up the node answers no state
 (``states_while_starting``) until its command publisher is matched with every subscriber
 discovery knows of (the simulator, the recorder) and it has a reference, or the reference's
@@ -34,7 +46,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64MultiArray
+from std_msgs.msg import Bool, Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from fjrc_controller.control.laws import law_from_parameters
@@ -48,12 +60,22 @@ from fjrc_msgs_bridge.joint_state import JointSample, JointStateDecoder
 from fjrc_msgs_bridge.limits import JointLimits, StateBounds
 from fjrc_msgs_bridge.parameters import ParameterReader
 from fjrc_msgs_bridge.runtime.delivery import matched_every_known_subscriber
+from fjrc_msgs_bridge.runtime.latency import STATE_AGE_FIGURES, WINDOW_KEY, StateAge, window_periods
 from fjrc_msgs_bridge.runtime.node import LogThrottle, node_parameters, run_node
-from fjrc_msgs_bridge.runtime.scheduling import ThreadPlacement, use_fifo_scheduling
+from fjrc_msgs_bridge.runtime.scheduling import (
+    LOOP_MODE_TOPIC,
+    ThreadPlacement,
+    fifo_priority_for,
+    use_fifo_scheduling,
+    use_normal_scheduling,
+)
+from fjrc_msgs_bridge.scalars import ScalarsEncoder
 from fjrc_msgs_bridge.trajectory import knots_from_msg
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
 # A transient-local reader gets the writer's history within milliseconds of matching: a latched
 # reference not delivered this long after the match does not exist.
 LATCHED_DELIVERY_S = 1.0
@@ -84,6 +106,9 @@ class ControllerNode(Node):
         diagnostics_period_s = read.number("diagnostics_period_s", positive=True)
         startup_wait_s = read.number("startup_wait_s", non_negative=True)
         thread_priority = read.integer("thread_priority", minimum=0, maximum=99)
+        realtime_priority = read.integer("realtime_thread_priority", minimum=0, maximum=99)
+        period_s = self.supervisor.config.control_period_s
+        window = window_periods(read.number(WINDOW_KEY), period_s, WINDOW_KEY, "fjrc_controller")
         placement = ThreadPlacement.from_parameters(read)
         read.reject_unknown(["robot.", "lmi."])
 
@@ -109,9 +134,22 @@ class ControllerNode(Node):
         self._internals = InternalsEncoder()
         self._ready_sent = False
         self._ros_clock = self.get_clock()  # sim time once /clock runs; read every tick
+        self.loop_mode: str | None = None  # as the simulator says it (LOOP_MODE_TOPIC)
+        self._priorities = (thread_priority, realtime_priority)
+        self._batch = placement.batch
+        self.thread_priority = 0  # the SCHED_FIFO priority asked for (0: normal scheduling)
+        self.fifo_priority = 0  # the one in force
+        self._fifo_refusal_said = False
+        self.state_age = StateAge(round(period_s * 1e9), window)
+        self._latency = ScalarsEncoder(STATE_AGE_FIGURES)
 
-        self._command_pub = self.create_publisher(Float64MultiArray, "/effort_controller/commands", OUTPUT_QOS)
-        self._internals_pub = self.create_publisher(Float64MultiArray, "/effort_controller/internals", OUTPUT_QOS)
+        self._command_pub = self.create_publisher(
+            Float64MultiArray, "/effort_controller/commands", OUTPUT_QOS
+        )
+        self._internals_pub = self.create_publisher(
+            Float64MultiArray, "/effort_controller/internals", OUTPUT_QOS
+        )
+        self._latency_pub = self.create_publisher(Float64MultiArray, "/effort_controller/latency", OUTPUT_QOS)
         self._ready_pub = self.create_publisher(Bool, "/effort_controller/ready", LATCHED)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/joint_states", self._on_link_state, STATE_QOS, raw=True)
@@ -119,14 +157,12 @@ class ControllerNode(Node):
         self._trajectory_sub = self.create_subscription(
             JointTrajectory, "/effort_controller/joint_trajectory", self._on_trajectory, LATCHED
         )
+        self.create_subscription(String, LOOP_MODE_TOPIC, self._on_loop_mode, LATCHED)
         self.create_timer(diagnostics_period_s, self.publish_diagnostics)
         placed = placement.apply()
         if placed:
             self.get_logger().info(placed)
-        if thread_priority:
-            refused = use_fifo_scheduling(thread_priority)
-            if refused:
-                self.get_logger().warning(refused)
+        self._schedule(thread_priority, "thread_priority")
         self.get_logger().info(f"law {self.law_name}; waiting for a state and a reference")
 
     # -- inputs -------------------------------------------------------------------------
@@ -169,6 +205,29 @@ class ControllerNode(Node):
             f"sim time {knots.start_s:.3f} s"
         )
 
+    def _on_loop_mode(self, msg: String) -> None:
+        self.loop_mode = msg.data
+        self._schedule(fifo_priority_for(msg.data, *self._priorities), f"{msg.data} loop")
+
+    def _schedule(self, priority: int, why: str) -> None:
+        """The threads to SCHED_FIFO at ``priority`` (0: normal scheduling), unless asked already;
+        a refusal is said once."""
+        if priority == self.thread_priority:
+            return
+        self.thread_priority = priority
+        if not priority:
+            use_normal_scheduling(self._batch)
+            self.fifo_priority = 0
+            self.get_logger().info(f"{why}: threads back to normal scheduling")
+            return
+        refused = use_fifo_scheduling(priority)
+        if refused is None:
+            self.fifo_priority = priority
+            self.get_logger().info(f"{why}: threads under SCHED_FIFO priority {priority}")
+        elif not self._fifo_refusal_said:
+            self._fifo_refusal_said = True
+            self.get_logger().warning(refused)
+
     # -- the tick -----------------------------------------------------------------------
     def _tick_if_paired(self) -> None:
         link, motor = self._link, self._motor
@@ -183,6 +242,8 @@ class ControllerNode(Node):
             self._command_pub.publish(self._last_command)
             self.commands_sent += 1
             return
+        measured = self.loop_mode != "lockstep"
+        arrived_s = time.monotonic() if measured else 0.0
         self._last_tick_stamp_ns = link.stamp_ns
         stamp_s = link.stamp_s
         now_s = self._ros_clock.now().nanoseconds * 1e-9
@@ -204,8 +265,12 @@ class ControllerNode(Node):
         self._last_command = self._commands.encode(result.tau, link.stamp_ns)
         self._command_pub.publish(self._last_command)
         self.commands_sent += 1
+        if measured:
+            self.state_age.ticked(link.stamp_ns, arrived_s, time.monotonic())
         if self._publish_internals and result.internals:
             self._internals_pub.publish(self._internals.encode(stamp_s, result.internals))
+        if measured:
+            self._latency_pub.publish(self._latency.encode(self.state_age.figures()))
         if not self._ready_sent:
             self._ready_pub.publish(Bool(data=True))
             self._ready_sent = True
@@ -236,8 +301,11 @@ class ControllerNode(Node):
             "restarts": self.supervisor.restarts,
             "desired_torque_nodes_pending": self.supervisor.desired_torque_nodes_pending,
             "desired_torque_nodes_on_demand": self.supervisor.desired_torque_nodes_on_demand,
+            "sched_fifo_priority": self.fifo_priority,
             **self.rejected,
         }
+        if self.loop_mode != "lockstep":
+            counters.update(self.state_age.counters())
         level = WARN if self.rejected else OK
         self._diagnostics_pub.publish(
             diagnostics_msg(max(now_s, 0.0), self.get_name(), counters, level, self.supervisor.mode.value)

@@ -63,11 +63,23 @@ class ThreadPlacement:
         return f"threads on {where}" + (", SCHED_BATCH" if self.batch else "")
 
 
+# The simulator says its loop's mode here (std_msgs/String, latched: ``lockstep`` or ``realtime``),
+# and a controller's scheduling follows it (fifo_priority_for).
+LOOP_MODE_TOPIC = "/fjrc_sim/mode"
+
+# What a user configures so that a node may take SCHED_FIFO (said with every refusal).
+FIFO_PERMISSION_HINT = (
+    "to allow it, give the user an rtprio limit at least that high (a line '<user> - rtprio 99' in "
+    "/etc/security/limits.conf, then log in again; 'ulimit -r' shows the limit) or the process "
+    "CAP_SYS_NICE (in a container: --cap-add=SYS_NICE)"
+)
+
+
 def use_fifo_scheduling(priority: int) -> str | None:
     """Put every thread of this process (the executor's and the DDS threads) under SCHED_FIFO at
     ``priority`` (1-99), as ros2_control's controller manager does for its loop (priority 50); threads
-    started later inherit it. Returns None, or why it could not (no CAP_SYS_NICE / rtprio limit):
-    the node then runs on, at normal priority, and should say so.
+    started later inherit it. Returns None, or why it could not (no CAP_SYS_NICE / rtprio limit)
+    and what to configure: the node then runs on, at normal priority, and should say so.
 
     Only for nodes that sleep between periods: a FIFO thread that computes flat out (a lockstep
     loop) would take a CPU from everything else on the machine.
@@ -76,5 +88,22 @@ def use_fifo_scheduling(priority: int) -> str | None:
         fifo = os.sched_param(priority)
         for_every_thread(lambda thread_id: os.sched_setscheduler(thread_id, os.SCHED_FIFO, fifo))
     except (OSError, AttributeError) as error:
-        return f"SCHED_FIFO priority {priority} refused ({error}); running at normal priority"
+        refused = f"SCHED_FIFO priority {priority} refused ({error}); running at normal priority"
+        return f"{refused}: {FIFO_PERMISSION_HINT}"
     return None
+
+
+def use_normal_scheduling(batch: bool) -> None:
+    """Every thread of this process back to SCHED_OTHER (SCHED_BATCH with ``batch``): lowering
+    needs no privilege."""
+    policy = os.SCHED_BATCH if batch else os.SCHED_OTHER
+    for_every_thread(lambda thread_id: os.sched_setscheduler(thread_id, policy, os.sched_param(0)))
+
+
+def fifo_priority_for(loop_mode: str | None, start_priority: int, realtime_priority: int) -> int:
+    """The SCHED_FIFO priority (0: normal scheduling) of a node that runs in a loop announced as
+    ``loop_mode`` (``realtime``, ``lockstep``, None while unknown): ``realtime_priority`` in a
+    realtime loop, if set, else ``start_priority`` (the one the node takes whatever the loop)."""
+    if loop_mode == "realtime" and realtime_priority:
+        return realtime_priority
+    return start_priority
