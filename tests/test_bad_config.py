@@ -155,6 +155,16 @@ CASES = [
         "'pd_gravity.damping_nm_s_per_rad' must be > 0",
     ),
     ("fjrc_controller", "controller.yaml", "law", "ct_hinfinity", "'law' must be one of"),
+    ("fjrc_controller", "controller.yaml", "latency.window_s", 0.01, "'latency.window_s' must be 100"),
+    (
+        "fjrc_controller",
+        "controller.yaml",
+        "realtime_thread_priority",
+        100,
+        "'realtime_thread_priority' must be <= 99",
+    ),
+    ("fjrc_sim", "simulator.yaml", "latency.window_s", 120.0, "'latency.window_s' must be 100 control"),
+    ("fjrc_sim", "simulator.yaml", "latency.window_s", DELETE, "missing parameter 'latency.window_s'"),
     # a P made for other parameters: the region the certificate covers no longer matches
     (
         "fjrc_controller",

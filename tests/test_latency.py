@@ -18,7 +18,7 @@ from fjrc_msgs_bridge.runtime.latency import (
     StateAge,
     window_periods,
 )
-from fjrc_msgs_bridge.runtime.scheduling import fifo_priority_for, use_fifo_scheduling
+from fjrc_msgs_bridge.runtime.scheduling import fifo_priority_for, use_fifo_scheduling, use_normal_scheduling
 
 PERIOD_NS = 1_000_000
 PERIOD_S = 1e-3
@@ -235,3 +235,10 @@ def test_a_refused_fifo_request_says_what_to_configure(monkeypatch):
     refused = use_fifo_scheduling(50)
     assert refused is not None and "SCHED_FIFO priority 50 refused" in refused
     assert "rtprio" in refused and "/etc/security/limits.conf" in refused and "CAP_SYS_NICE" in refused
+
+
+def test_normal_scheduling_needs_no_privilege():
+    """The test process is under SCHED_OTHER already: asking for it changes nothing."""
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    assert use_normal_scheduling(batch=False) is None
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER

@@ -86,7 +86,7 @@ def fifo_requests(monkeypatch) -> dict[str, list]:
 
     for module in (controller_module, sim_module):
         monkeypatch.setattr(module, "use_fifo_scheduling", refuse)
-    monkeypatch.setattr(controller_module, "use_normal_scheduling", asked["normal"].append)
+    monkeypatch.setattr(controller_module, "use_normal_scheduling", asked["normal"].append)  # None: done
     return asked
 
 

@@ -216,9 +216,12 @@ class ControllerNode(Node):
             return
         self.thread_priority = priority
         if not priority:
-            use_normal_scheduling(self._batch)
-            self.fifo_priority = 0
-            self.get_logger().info(f"{why}: threads back to normal scheduling")
+            refused = use_normal_scheduling(self._batch)
+            if refused is None:
+                self.fifo_priority = 0
+                self.get_logger().info(f"{why}: threads back to normal scheduling")
+            else:
+                self.get_logger().warning(refused)
             return
         refused = use_fifo_scheduling(priority)
         if refused is None:

@@ -93,11 +93,15 @@ def use_fifo_scheduling(priority: int) -> str | None:
     return None
 
 
-def use_normal_scheduling(batch: bool) -> None:
-    """Every thread of this process back to SCHED_OTHER (SCHED_BATCH with ``batch``): lowering
-    needs no privilege."""
+def use_normal_scheduling(batch: bool) -> str | None:
+    """Every thread of this process back to SCHED_OTHER (SCHED_BATCH with ``batch``), which needs
+    no privilege. Returns None, or why it could not."""
     policy = os.SCHED_BATCH if batch else os.SCHED_OTHER
-    for_every_thread(lambda thread_id: os.sched_setscheduler(thread_id, policy, os.sched_param(0)))
+    try:
+        for_every_thread(lambda thread_id: os.sched_setscheduler(thread_id, policy, os.sched_param(0)))
+    except OSError as error:
+        return f"normal scheduling refused ({error})"
+    return None
 
 
 def fifo_priority_for(loop_mode: str | None, start_priority: int, realtime_priority: int) -> int:
