@@ -1,36 +1,44 @@
 #!/usr/bin/env python3
-"""Search every built-in law's gains for a loop with delay and estimated velocities, one method for all.
+"""Tune every built-in law for a loop with delay and estimated velocities: one method for all laws.
 
-    .venv/bin/python scripts/search_gains.py                          # 1 period, 500 Hz estimate
-    .venv/bin/python scripts/search_gains.py --delay-periods 1 --velocity-cutoff-hz 500 --laws ct_hinf
+    .venv/bin/python scripts/search_gains.py --out runs/gain_search/practical_gains.yaml
 
 Each law has two kinds of gains: the slow ones that set its link-error bandwidth (lambda1, lambda2
 of a_r, v_r and s for ct_hinf, ct_rigid and singular_perturbation; the motor stiffness of pd_gravity)
 and the fast ones that damp the elastic and motor modes, one per axis (ct_hinf: elastic_kd_per_s;
-singular_perturbation: fast_damping; ct_rigid: s_gain; pd_gravity: the motor damping). The method,
-the same for every law, on the loop linearised at rest and sampled at the control period
-(:mod:`fjrc_controller.control.margins`) with the given delay and velocity estimate, over the
-scenarios of config/scenarios/ at configurations along the planned reference:
+singular_perturbation: fast_damping; ct_rigid: s_gain; pd_gravity: the motor damping). The
+controller may also low-pass the measured link velocity (``link_velocity_cutoff_hz``, one value for
+every law: it is part of the measurement chain, not of a law).
 
-1. For the bandwidth factor alpha = 1, 0.7, 0.5, 0.35, 0.25 in turn (lambda1 x alpha, lambda2 and the
-   pd stiffness x alpha^2: largest first), search each axis's fast gain over the factors
-   FAST_FACTORS of the law's ideal-condition value, axis after axis, two passes. An axis's gain is
-   judged by the poles of the modes that move that axis most (the largest link or motor velocity
-   in the eigenvector), over every scenario and configuration: first their stability (the largest
-   radius, until it is below 1), then their smallest damping ratio (capped at 0.1), then the same
-   two figures of all the loop's poles.
-2. The first alpha whose best fast gains keep every scenario stable (spectral radius < 1) with the
-   smallest damping ratio at least --min-damping is the law's result; the factors and the gains are
-   printed as a controller section for config/conditions/.
+1. Linear search, per law and link filter cut-off, on the loop linearised at rest and sampled at the
+   control period (:mod:`fjrc_controller.control.margins`) with the given delay and drive velocity
+   estimate, over the scenarios of config/scenarios/ at configurations along the planned reference.
+   For the bandwidth factor alpha = 1, 0.7, 0.5, 0.35, 0.25 in turn (lambda1 x alpha, lambda2 and the
+   pd stiffness x alpha^2: largest first), each axis's fast gain is searched over FAST_FACTORS of the
+   law's ideal-condition value, axis after axis, two passes. An axis's gain is judged by the poles
+   of the modes that move that axis most (the largest link or motor velocity in the eigenvector),
+   over every scenario and configuration: first their stability (the largest radius, until it is
+   below 1), then their smallest damping ratio (capped at 0.1), then the same two figures of all
+   the loop's poles. The first alpha whose gains keep every case stable with a smallest damping
+   ratio of at least --min-damping is the law's candidate.
+2. Runs: every law's candidate and its ideal-condition gains (config/controller.yaml), with each
+   link filter, run on every scenario under --condition (the ROS-free closed loop, the plant's
+   friction, quantization, noise and delay included) as fjrc-report runs them. A law's candidate is
+   judged by: stable on every scenario, then the number of scenarios whose torque rate (RMS change
+   per period, % of the axis's peak, largest axis) is within --rate-limit-percent, then the mean
+   log RMS true tool error. Per cut-off each law takes its better candidate; the cut-off with the
+   best sum over the laws (the same three figures) is chosen, and the controller section of the
+   chosen gains is printed (and written to --out) for config/conditions/.
 
-The laws' ideal-condition gains are the starting point (config/controller.yaml); a law whose
-ideal gains already meet the criterion keeps them (alpha 1, every factor 1 is tried first).
+A law whose ideal-condition gains win keeps them (its section is then empty).
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import json
+import math
 import sys
 from collections.abc import Sequence
 from dataclasses import replace
@@ -42,11 +50,12 @@ from tqdm import tqdm
 
 from fjrc_controller.control.gains import ControllerGains
 from fjrc_controller.control.margins import closed_loop, law_feedback
+from fjrc_controller.experiment.ablation import AblationCase, run_cases
 from fjrc_controller.experiment.closed_loop import controller_parameters, plant_robot
-from fjrc_controller.experiment.scenario import available_scenarios
+from fjrc_controller.experiment.scenario import Condition, available_scenarios
 from fjrc_controller.synthesis.certificate import read_certificate
 from fjrc_controller.trajectory.planner import plan_from_files
-from fjrc_msgs_bridge.parameters import ParameterReader, config_dir
+from fjrc_msgs_bridge.parameters import ParameterReader, config_dir, flatten
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 LAWS = ("ct_hinf", "ct_rigid", "pd_gravity", "singular_perturbation")
@@ -185,20 +194,91 @@ def search_law(evaluator: Evaluator, gains: ControllerGains, min_damping: float,
         factors = np.ones(6)
         for _ in range(2):
             for axis in range(6):
+                current = evaluator.score(with_factors(gains, law, alpha, factors), axis)[0]
                 for factor in FAST_FACTORS:
                     if factor == factors[axis]:
                         continue
                     candidate = factors.copy()
                     candidate[axis] = factor
-                    score = evaluator.score(with_factors(gains, law, alpha, candidate), axis)
+                    score = evaluator.score(with_factors(gains, law, alpha, candidate), axis)[0]
                     progress.update()
-                    if score[0] > evaluator.score(with_factors(gains, law, alpha, factors), axis)[0]:
-                        factors = candidate
+                    if score > current:
+                        factors, current = candidate, score
             best = evaluator.score(with_factors(gains, law, alpha, factors))
         tried.append((alpha, factors, best))
         if best[1] < 1.0 and best[2] >= min_damping:
             return {"alpha": alpha, "factors": factors, "radius": best[1], "damping": best[2], "tried": tried}
     return {"alpha": None, "factors": None, "radius": None, "damping": None, "tried": tried}
+
+
+def linear_stage(args, law: str, link_cutoff: float, setup: dict, progress) -> dict | None:
+    """The linear search of ``law`` with the controller's link filter at ``link_cutoff`` Hz (0: none):
+    its controller section (flat keys), or None if no gains meet the criterion. Cached in
+    ``--work-dir`` as <law>_<cutoff>.yaml (the section, or an empty file for none)."""
+    cache = args.work_dir / f"{law}_{link_cutoff:g}.yaml"
+    if cache.exists():
+        text = cache.read_text()
+        return flatten(yaml.safe_load(text)) if text.strip() else None
+    evaluator = Evaluator(
+        law,
+        setup["nominal"],
+        setup["plants"],
+        setup["configurations"],
+        setup["period_s"],
+        args.delay_periods,
+        args.velocity_cutoff_hz or None,
+        link_cutoff or None,
+        setup["p"],
+        setup["r"],
+    )
+    result = search_law(evaluator, setup["gains"], args.min_damping, progress)
+    for alpha, factors, (_, radius, damping) in result["tried"]:
+        tqdm.write(
+            f"{law:22s} link filter {link_cutoff:g} Hz, alpha {alpha:4.2f} fast x "
+            f"{np.round(factors, 3).tolist()}: spectral radius {radius:.4f}, smallest damping ratio "
+            f"{damping:.4f}",
+            file=sys.stderr,
+        )
+    if result["alpha"] is None:
+        tqdm.write(f"{law}, link filter {link_cutoff:g} Hz: no gains found", file=sys.stderr)
+        cache.write_text("")
+        return None
+    section = controller_section(with_factors(setup["gains"], law, result["alpha"], result["factors"]), law)
+    cache.write_text(yaml.safe_dump(section, sort_keys=False))
+    return flatten(section)
+
+
+def write_condition(path: Path, plant: dict, controller: dict) -> Path:
+    """A condition file of the simulator's ``plant`` keys and the controller's ``controller`` keys."""
+    document = {
+        "fjrc_sim": {"ros__parameters": nested(plant)},
+        "fjrc_controller": {"ros__parameters": nested(controller)},
+    }
+    path.write_text(
+        "# A candidate of scripts/search_gains.py: the condition's plant, these controller gains.\n"
+        + yaml.safe_dump(document, sort_keys=False)
+    )
+    return path
+
+
+def nested(flat: dict) -> dict:
+    tree: dict = {}
+    for key, value in flat.items():
+        *parents, leaf = key.split(".")
+        node = tree
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return tree
+
+
+def law_score(rows: list[dict], rate_limit: float) -> tuple:
+    """A law's candidate over the scenarios: (stable on every scenario, scenarios within the torque-rate
+    limit, minus the mean log RMS tool error): larger is better."""
+    stable = all(row["outcome"] == "stable" for row in rows)
+    within = sum(1 for row in rows if (row.get("torque_rate_rms_percent_max") or math.inf) <= rate_limit)
+    errors = [row.get("tool_rms_m") or 1.0 for row in rows]
+    return (stable, within, -float(np.mean(np.log(errors))))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -210,65 +290,109 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--delay-periods", type=int, default=1)
     parser.add_argument("--velocity-cutoff-hz", type=float, default=500.0, help="0: exact velocities")
     parser.add_argument(
-        "--link-velocity-cutoff-hz",
+        "--link-velocity-cutoffs",
         type=float,
-        default=0.0,
-        help="the controller's own low-pass on the link velocity (its link_velocity_cutoff_hz; 0: none)",
+        nargs="+",
+        default=[0.0, 100.0, 50.0],
+        help="the controller's own low-pass on the link velocity to try (its link_velocity_cutoff_hz, Hz; "
+        "0: none); one for every law",
     )
     parser.add_argument("--configurations", type=int, default=4, help="points along the reference")
-    parser.add_argument("--min-damping", type=float, default=0.005, help="smallest damping ratio accepted")
-    parser.add_argument("--out", type=Path, help="write the controller section found as YAML here")
+    parser.add_argument("--min-damping", type=float, default=0.001, help="smallest damping ratio accepted")
+    parser.add_argument(
+        "--condition", default="practical", help="runs: the condition whose plant the candidates run on"
+    )
+    parser.add_argument("--rate-limit-percent", type=float, default=5.0, help="runs: torque-rate target")
+    parser.add_argument("--processes", type=int, default=2, help="runs: worker processes")
+    parser.add_argument(
+        "--work-dir", type=Path, default=Path("runs/gain_search"), help="cache and candidates"
+    )
+    parser.add_argument("--out", type=Path, help="write the chosen controller section as YAML here")
     args = parser.parse_args(argv)
+    args.work_dir.mkdir(parents=True, exist_ok=True)
 
     read = ParameterReader(controller_parameters(), "fjrc_controller")
     nominal = FlexibleJointRobot.build(RobotDescription.from_parameters(read))
-    gains = ControllerGains.from_parameters(read)
-    period_s = read.number("control_period_s", positive=True)
     certificate = read_certificate(config_dir() / "lmi" / "certificate.npz")
     reference = plan_from_files(nominal).reference
-    configurations = [
-        reference.sample(t).q for t in np.linspace(0.0, reference.duration_s, args.configurations)
-    ]
-    plants = [plant_robot(scenario) for scenario in args.scenarios]
-    cutoff = args.velocity_cutoff_hz or None
-    link_cutoff = args.link_velocity_cutoff_hz or None
+    setup = dict(
+        nominal=nominal,
+        gains=ControllerGains.from_parameters(read),
+        period_s=read.number("control_period_s", positive=True),
+        configurations=[
+            reference.sample(t).q for t in np.linspace(0.0, reference.duration_s, args.configurations)
+        ],
+        plants=[plant_robot(scenario) for scenario in args.scenarios],
+        p=certificate.P,
+        r=certificate.R,
+    )
     print(
-        f"linearised loop: {args.delay_periods} period(s) of delay, velocities "
-        + (f"estimated ({cutoff:g} Hz)" if cutoff else "exact")
-        + (f", link velocity low-passed at {link_cutoff:g} Hz" if link_cutoff else "")
-        + f"; {len(plants)} scenarios x {len(configurations)} configurations",
+        f"1. linearised loop: {args.delay_periods} period(s) of delay, velocities "
+        + (f"estimated ({args.velocity_cutoff_hz:g} Hz)" if args.velocity_cutoff_hz else "exact")
+        + f"; {len(setup['plants'])} scenarios x {len(setup['configurations'])} configurations",
         file=sys.stderr,
     )
-    section: dict = {}
-    total = len(args.laws) * len(ALPHAS) * 2 * 6 * (len(FAST_FACTORS) - 1)
-    with tqdm(total=total, desc="gain search", unit="loop", file=sys.stderr) as progress:
+    found: dict[tuple[str, float], dict | None] = {}
+    total = len(args.laws) * len(args.link_velocity_cutoffs) * len(ALPHAS) * 2 * 6 * (len(FAST_FACTORS) - 1)
+    with tqdm(total=total, desc="linear search", unit="loop", file=sys.stderr) as progress:
         for law in args.laws:
-            evaluator = Evaluator(
-                law,
-                nominal,
-                plants,
-                configurations,
-                period_s,
-                args.delay_periods,
-                cutoff,
-                link_cutoff,
-                certificate.P,
-                certificate.R,
-            )
-            result = search_law(evaluator, gains, args.min_damping, progress)
-            for alpha, factors, (objective, radius, damping) in result["tried"]:
-                tqdm.write(
-                    f"{law:22s} alpha {alpha:4.2f} fast x {np.round(factors, 3).tolist()}: "
-                    f"spectral radius {radius:.4f}, smallest damping ratio {damping:.4f}",
-                    file=sys.stderr,
-                )
-            if result["alpha"] is None:
-                tqdm.write(f"{law}: no gains found", file=sys.stderr)
-                continue
-            section.update(
-                controller_section(with_factors(gains, law, result["alpha"], result["factors"]), law)
-            )
-    text = yaml.safe_dump({"fjrc_controller": {"ros__parameters": section}}, sort_keys=False)
+            for cutoff in args.link_velocity_cutoffs:
+                found[law, cutoff] = linear_stage(args, law, cutoff, setup, progress)
+
+    condition = Condition.load(args.condition)
+    plant = condition.parameters("fjrc_sim")
+    base = {  # the condition's controller parameters other than the searched ones (its friction model)
+        key: value
+        for key, value in condition.parameters("fjrc_controller").items()
+        if key.split(".")[0] not in LAWS and key != "link_velocity_cutoff_hz"
+    }
+    cases, candidates = [], {}
+    for cutoff in args.link_velocity_cutoffs:
+        for law in args.laws:
+            for kind, section in (("ideal_gains", {}), ("searched", found[law, cutoff])):
+                if section is None:
+                    continue
+                name = f"{law}_{kind}_link_{cutoff:g}hz"
+                controller = {**base, **section, "link_velocity_cutoff_hz": float(cutoff)}
+                path = write_condition(args.work_dir / f"{name}.yaml", plant, controller)
+                candidates[name] = (law, cutoff, controller)
+                cases += [AblationCase(name, str(path), scenario, law) for scenario in args.scenarios]
+    print(f"2. runs under {condition.name}: {len(cases)} ({len(candidates)} candidates)", file=sys.stderr)
+    results = run_cases(cases, args.processes, sys.stderr)
+    (args.work_dir / "runs.json").write_text(json.dumps(results, indent=2))
+    by_candidate: dict[str, list[dict]] = {}
+    for row in results:
+        by_candidate.setdefault(row["name"], []).append(row)
+    print(f"\n{'candidate':48s} {'stable':>6s} {'rate<=':>6s} {'RMS tool error per scenario [mm]':s}")
+    scores = {}
+    for name, rows in by_candidate.items():
+        scores[name] = law_score(rows, args.rate_limit_percent)
+        errors = " ".join(
+            f"{1e3 * row['tool_rms_m']:.4f}" if row.get("tool_rms_m") else row["outcome"] for row in rows
+        )
+        rates = max((row.get("torque_rate_rms_percent_max") or math.inf) for row in rows)
+        print(
+            f"{name:48s} {str(scores[name][0]):>6s} {scores[name][1]:6d} {errors}  (rate max {rates:.2f} %)"
+        )
+    best_per_cutoff = {}
+    for cutoff in args.link_velocity_cutoffs:
+        chosen = {}
+        for law in args.laws:
+            mine = [name for name, (l, c, _) in candidates.items() if l == law and c == cutoff]
+            chosen[law] = max(mine, key=lambda name: scores[name])
+        total_score = (
+            sum(scores[name][0] for name in chosen.values()),
+            sum(scores[name][1] for name in chosen.values()),
+            sum(scores[name][2] for name in chosen.values()),
+        )
+        best_per_cutoff[cutoff] = (total_score, chosen)
+    cutoff = max(best_per_cutoff, key=lambda c: best_per_cutoff[c][0])
+    chosen = best_per_cutoff[cutoff][1]
+    print(f"\nchosen: the link filter at {cutoff:g} Hz; " + ", ".join(chosen.values()))
+    section = {"link_velocity_cutoff_hz": float(cutoff)}
+    for name in chosen.values():
+        section.update(candidates[name][2])
+    text = yaml.safe_dump({"fjrc_controller": {"ros__parameters": nested(section)}}, sort_keys=False)
     print(text)
     if args.out:
         args.out.write_text(text)

@@ -43,13 +43,16 @@ def test_each_group_of_the_practical_condition_is_a_condition_file_of_its_keys_a
     practical = Condition.load("practical")
     rows = ablation.ablation_rows(tmp_path, practical, Condition.load("ideal"))
     names = [row.name for row in rows]
-    assert names == ["ideal", "friction", "encoders", "noise", "velocity_estimate", "delay", "practical"]
+    # the practical condition has controller parameters: the "gains" row runs them on the ideal plant
+    groups = ["friction", "encoders", "noise", "velocity_estimate", "delay"]
+    assert names == ["ideal", "gains", *groups, "practical"]
     plant = practical.parameters("fjrc_sim")
     taken = {}
     for row in rows[1:-1]:
         written = Condition.load(row.condition).parameters("fjrc_sim")
         assert written == {key: value for key, value in plant.items() if key in written}
         taken[row.name] = sorted(written)
+    assert taken["gains"] == []
     assert all(key.startswith("friction.") for key in taken["friction"]) and len(taken["friction"]) == 5
     assert taken["encoders"] == sorted(ablation.ENCODER_KEYS)
     # noise is in counts of a quantized encoder: its row has the encoders too

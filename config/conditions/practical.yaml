@@ -32,7 +32,16 @@ fjrc_sim:
       viscous_nm_s_per_rad: [40.0, 40.0, 25.0, 3.0, 3.0, 1.25]
       # rad/s: the width of the smooth sign tanh(w / w_eps)
       sign_velocity_rad_s: 1.0e-4
-# The controller's parameters for this condition (gains tuned for it, a nominal friction model to
-# compensate) come with the tuning; until then the controller runs with config/controller.yaml's.
+# The controller's parameters for this condition: its own model of the friction (compensated at the
+# reference's velocity, supervisor.py), and the gains scripts/search_gains.py chose for this
+# condition (every law tuned by the same method; config/controller.yaml keeps the ideal ones).
 fjrc_controller:
-  ros__parameters: {}
+  ros__parameters:
+    friction_compensation:
+      # the controller's friction model is 20 % low on the Coulomb and static levels and has no
+      # viscous part (the plant's is 5 % of D): what an identification on another unit gives
+      coulomb_nm: [24.0, 120.0, 60.0, 2.4, 2.4, 0.4]
+      static_nm: [36.0, 180.0, 90.0, 3.6, 3.6, 0.6]
+      stribeck_velocity_rad_s: 0.05
+      viscous_nm_s_per_rad: 0.0
+      sign_velocity_rad_s: 0.001
