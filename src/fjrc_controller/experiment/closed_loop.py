@@ -24,10 +24,20 @@ time 0 at sim time ``start_s`` (``fjrc-run``: the first state answered, then its
 - d >= 1, realtime, on a synthetic clock equal to sim time: the command computed from the
   state at t_k arrives at t_{k+d} (``Simulator.submit``) and drives the periods from there on
   (``Simulator.advance_realtime`` at the period's end); d = 1 is a loop across processes that
-  answers each state within its period. A seeded share of commands never arrives (one draw of
-  ``numpy.random.default_rng(seed)`` per command, in order): the previous command stays in force
-  until it is older than the simulator's ``command_timeout_s``, then the drives hold
-  (``command_timeouts``). Before the first command arrives the drives hold (no timeout).
+  answers each state within its period. A seeded share of commands never arrives
+  (``share_lost``): the previous command stays in force until it is older than the simulator's
+  ``command_timeout_s``, then the drives hold (``command_timeouts``). Before the first command
+  arrives the drives hold (no timeout).
+- ``delay_jitter_periods`` = (lo, hi), realtime, a loaded machine: each command's delay is drawn
+  in [lo, hi] periods; the drives take the newest command they have received by the state it
+  answers, one arriving after a newer one is never applied. ``bursts``: the machine stalls, the
+  controller computes nothing during a burst (those period rows: ``computed`` False, no command,
+  the supervisor's mode unchanged) and nothing arrives at the drives until its end. The schedule,
+  its rules and the seeded draws' order: :mod:`fjrc_controller.experiment.latency_schedule`.
+
+Each period row records the age of the command in force (``command_age_periods``: the period it
+drives minus the state period it answers, 0 in lockstep, -1 where the drives hold) before the
+simulator's own ``actuation_delay_periods``, which delays what the drives apply by its periods more.
 
 The supervisor is fed what the simulator's drives report (``Simulator.measured_vector``: the
 encoders' counts and the drives' velocity estimates, ``fjrc_sim.sensors``), as the controller node is
@@ -56,6 +66,12 @@ import numpy as np
 
 from fjrc_controller.control.laws import ControlLaw, law_from_parameters
 from fjrc_controller.control.supervisor import Mode, Supervisor, SupervisorConfig
+from fjrc_controller.experiment.latency_schedule import (
+    checked_bursts,
+    checked_jitter,
+    checked_seed,
+    command_schedule,
+)
 from fjrc_controller.experiment.scenario import Condition, Scenario
 from fjrc_controller.experiment.torque_rate import torque_rate_rms_percent
 from fjrc_controller.trajectory.reference import SplineReference
@@ -144,8 +160,11 @@ class LoopOptions:
     arrives_s: float = 0.0  # sim time from which the supervisor has the reference
     start_s: float = 0.0  # sim time of the reference's time 0
     delay_periods: int = 0  # 0: lockstep; d >= 1: realtime, each command arrives d periods after its state
+    # realtime: (lo, hi), each command's delay drawn in [lo, hi] periods (delay_periods left at 0)
+    delay_jitter_periods: tuple[int, int] | None = None
+    bursts: tuple[tuple[float, float], ...] = ()  # realtime: (start_s, duration_s) the machine stalls
     share_lost: float = 0.0  # realtime: share of commands that never arrive
-    seed: int = 0  # of the draws that lose commands
+    seed: int = 0  # of the draws that lose commands and of the drawn delays
     internals: tuple[str, ...] | None = None  # the law's signals to record: None = all, () = none
     link_acceleration: bool = False  # record q'' at each tick's state (LoopRun.link_acceleration)
 
@@ -158,13 +177,29 @@ class LoopOptions:
         delay = self.delay_periods
         if isinstance(delay, bool) or not isinstance(delay, int) or delay < 0:
             raise ValueError(f"delay_periods must be a whole number >= 0, got {self.delay_periods!r}")
+        # frozen: the checked forms (tuples, ints) replace what was given
+        object.__setattr__(self, "delay_jitter_periods", checked_jitter(self.delay_jitter_periods))
+        object.__setattr__(self, "bursts", checked_bursts(self.bursts))
+        object.__setattr__(self, "seed", checked_seed(self.seed))
+        if self.delay_jitter_periods is not None and delay:
+            raise ValueError(
+                f"delay_periods must be 0 with delay_jitter_periods (the delays are drawn from "
+                f"{self.delay_jitter_periods}), got {delay}"
+            )
         if not 0.0 <= self.share_lost <= 1.0:
             raise ValueError(f"share_lost must be in [0, 1], got {self.share_lost}")
-        if self.share_lost and not self.delay_periods:
+        lockstep = "in lockstep a lost command or a stall stalls the loop until the controller answers"
+        if self.share_lost and not self.realtime:
             raise ValueError(
-                "share_lost needs delay_periods >= 1: in lockstep (0) a lost command stalls the loop "
-                "until the controller sends it again, nothing is lost"
+                f"share_lost needs delay_periods >= 1 or delay_jitter_periods: {lockstep}, nothing is lost"
             )
+        if self.bursts and not self.realtime:
+            raise ValueError(f"bursts need delay_periods >= 1 or delay_jitter_periods: {lockstep}")
+
+    @property
+    def realtime(self) -> bool:
+        """Commands arrive on a schedule (module docstring), not in lockstep."""
+        return self.delay_periods >= 1 or self.delay_jitter_periods is not None
 
 
 @dataclass(frozen=True)
@@ -190,6 +225,10 @@ class LoopSummary:
     peak_integral_rad_s: np.ndarray  # (6,) max |Int(e)|; NaN if the law has none or it was not recorded
     saturated_periods: np.ndarray  # (6,) periods each joint's torque was clipped (the simulator's count)
     hold_periods: int  # periods the drives held (realtime: no fresh command)
+    hold_share: float  # of the periods run, the share the drives held; NaN if none was run
+    max_command_age_periods: int  # the oldest command in force over a period (command_age_periods), -1: none
+    periods_not_computed: int  # ticks a burst stalled the controller
+    commands_superseded: int  # arrived with or after a newer one: never applied
     command_timeouts: int  # the simulator's count: holds entered after a command had been in force
     commands_lost: int
     non_finite_commands: int  # the law's torque was not finite: the supervisor's hold was sent instead
@@ -215,7 +254,7 @@ class LoopRun:
     v: np.ndarray
     theta: np.ndarray  # (N+1, 6) motor position, rad
     theta_dot: np.ndarray
-    measured: np.ndarray  # (N+1, 24) [q, q', theta, theta'] as the drives reported them: the supervisor's input
+    measured: np.ndarray  # (N+1, 24) [q, q', theta, theta'] the drives reported: the supervisor's input
     q_ref: np.ndarray  # (N+1, 6) the reference at each state's time (held before its start, after its end)
     qd_ref: np.ndarray
     qdd_ref: np.ndarray
@@ -225,6 +264,14 @@ class LoopRun:
     mode: np.ndarray  # (N,) int8, index into MODES: the supervisor's mode at tick k
     drive_hold: np.ndarray  # (N,) bool: the drives held over period k (realtime, no fresh command)
     lost: np.ndarray  # (N,) bool: command k never arrived (the last delay_periods are in flight at the end)
+    computed: np.ndarray  # (N,) bool: the controller answered state k (False: a burst stalled it)
+    # (N,) int: periods from state k to the arrival of its command at the drives (0 in lockstep; bursts
+    # included; also for a lost one, when it was due), -1 where none was computed
+    arrival_delay_periods: np.ndarray
+    # (N,) int: period k minus the state period the command in force over period k answers, -1 where
+    # the drives held (no command yet, or the last one timed out); 0 in lockstep
+    command_age_periods: np.ndarray
+    superseded: np.ndarray  # (N,) bool: command k arrived with or after a newer one: never applied
     internals: dict[str, np.ndarray]  # name -> (N, ...), NaN at ticks the law did not compute (holds)
     # (N, 6) q'' at state row k from the plant's own dynamics (FlexibleJointPlant.derivative; the
     # link acceleration depends on the state only), if LoopOptions.link_acceleration, else None
@@ -294,7 +341,7 @@ class ClosedLoop:
         n = N_JOINTS
         period_s = sim.config.control_period_s
         ticks = round(options.duration_s / period_s)
-        delay, arrives_s, start_s = options.delay_periods, options.arrives_s, options.start_s
+        realtime, arrives_s, start_s = options.realtime, options.arrives_s, options.start_s
         states = np.empty((ticks + 1, 4 * n))
         measured = np.empty((ticks + 1, 4 * n))
         times = np.empty(ticks + 1)
@@ -302,10 +349,22 @@ class ClosedLoop:
         applied = np.empty((ticks, n))
         modes = np.empty(ticks, dtype=np.int8)
         drive_hold = np.zeros(ticks, dtype=bool)
-        lost = np.zeros(ticks, dtype=bool)
-        if options.share_lost and ticks > delay:
-            draws = np.random.default_rng(options.seed).random(ticks - delay)
-            lost[: ticks - delay] = draws < options.share_lost
+        ages = np.zeros(ticks, dtype=np.int64)
+        if realtime:
+            schedule = command_schedule(
+                ticks,
+                sim.config.control_period_ns,
+                delay_periods=options.delay_periods,
+                delay_jitter_periods=options.delay_jitter_periods,
+                bursts=options.bursts,
+                share_lost=options.share_lost,
+                seed=options.seed,
+            )
+            computed, lost, taken = schedule.computed, schedule.lost, schedule.taken
+            arrival_delay, superseded = schedule.delay_periods, schedule.superseded
+        else:  # lockstep: each command drives the period of its own state
+            computed, lost = np.ones(ticks, dtype=bool), np.zeros(ticks, dtype=bool)
+            arrival_delay, superseded = np.zeros(ticks, dtype=np.int64), np.zeros(ticks, dtype=bool)
         acceleration = np.full((ticks, n), np.nan) if options.link_acceleration else None
         wanted = None if options.internals is None else frozenset(options.internals)
         signals: dict[str, np.ndarray] = {}
@@ -314,6 +373,7 @@ class ClosedLoop:
         non_finite = 0
         divergence = None
         has_reference = False
+        received = -1  # realtime: the state period the drives' newest command answers
         code = _MODE_CODE
         t = sim.time_s
         states[0] = plant.state_vector
@@ -322,44 +382,53 @@ class ClosedLoop:
         measured[0] = sim.measured_vector
         for k in range(ticks):
             x = states[k]
-            reading = measured[k]  # what the drives report: the law's input (the true state x is measured)
-            q, v, theta, theta_dot = (reading[i * n : (i + 1) * n] for i in range(4))
-            if not has_reference and t >= arrives_s:
-                supervisor.set_reference(start_s, reference)
-                has_reference = True
-            result = supervisor.update(t, q, v, theta, theta_dot, t)
-            if result.event:
-                events.append((t, result.event))
-            if not np.isfinite(result.tau).all():  # as the controller node: never send bad numbers
-                non_finite += 1
-                result = supervisor.hold_after_fault(q, theta, theta_dot)
-            tau = result.tau
-            commanded[k] = tau
-            modes[k] = code[result.mode]
-            for name, value in result.internals.items():
-                column = signals.get(name)
-                if column is None:
-                    if name in skipped or (wanted is not None and name not in wanted):
-                        skipped.add(name)
-                        continue
-                    column = signals[name] = np.full((ticks, *np.shape(value)), np.nan)
-                column[k] = value
-            if acceleration is not None:
-                acceleration[k] = plant.derivative(x, tau)[n : 2 * n]
+            if computed[k]:
+                reading = measured[k]  # what the drives report: the law's input (x is the true state)
+                q, v, theta, theta_dot = (reading[i * n : (i + 1) * n] for i in range(4))
+                if not has_reference and t >= arrives_s:
+                    supervisor.set_reference(start_s, reference)
+                    has_reference = True
+                result = supervisor.update(t, q, v, theta, theta_dot, t)
+                if result.event:
+                    events.append((t, result.event))
+                if not np.isfinite(result.tau).all():  # as the controller node: never send bad numbers
+                    non_finite += 1
+                    result = supervisor.hold_after_fault(q, theta, theta_dot)
+                tau = result.tau
+                commanded[k] = tau
+                modes[k] = code[result.mode]
+                for name, value in result.internals.items():
+                    column = signals.get(name)
+                    if column is None:
+                        if name in skipped or (wanted is not None and name not in wanted):
+                            skipped.add(name)
+                            continue
+                        column = signals[name] = np.full((ticks, *np.shape(value)), np.nan)
+                    column[k] = value
+                if acceleration is not None:
+                    acceleration[k] = plant.derivative(x, tau)[n : 2 * n]
+            else:  # a burst: the controller's process does not run, its mode stays
+                commanded[k] = np.nan
+                modes[k] = code[supervisor.mode]
             holds_before = sim.hold_periods
             try:
-                if not delay:
+                if not realtime:
                     sim.advance(tau)
                 else:
-                    if k >= delay and not lost[k - delay]:
-                        sim.submit(commanded[k - delay], t)
+                    newest = taken[k]
+                    if newest >= 0:
+                        sim.submit(commanded[newest], t)
+                        received = newest
                     sim.advance_realtime(t + period_s)
             except SimulationDiverged as error:
                 divergence = str(error)
                 break
-            supervisor.work_ahead()
+            if computed[k]:
+                supervisor.work_ahead()
             applied[k] = sim.applied_torque
             drive_hold[k] = sim.hold_periods != holds_before
+            if realtime:
+                ages[k] = -1 if drive_hold[k] else k - received
             t = sim.time_s
             states[k + 1] = plant.state_vector
             measured[k + 1] = sim.measured_vector
@@ -378,6 +447,10 @@ class ClosedLoop:
             mode=modes[:done],
             drive_hold=drive_hold[:done],
             lost=lost[:done],
+            computed=computed[:done],
+            arrival_delay_periods=arrival_delay[:done],
+            command_age_periods=ages[:done],
+            superseded=superseded[:done],
             internals={name: column[:done] for name, column in signals.items()},
             link_acceleration=None if acceleration is None else acceleration[:done],
         )
@@ -413,7 +486,7 @@ class ClosedLoop:
             finite = values[np.isfinite(values).all(axis=1)] if values.ndim == 2 else values[:0]
             return np.abs(finite).max(axis=0) if len(finite) else nan6.copy()
 
-        mode = record["mode"]
+        mode, ages = record["mode"], record["command_age_periods"]
         lost_ticks = np.flatnonzero(mode == _TRACKING_LOST)
         return LoopSummary(
             periods=len(mode),
@@ -427,10 +500,15 @@ class ClosedLoop:
             moving_joint_rms_per_joint_rad=rms(joint[moving], axis=0),
             peak_commanded_torque_nm=peak(record["tau_commanded"]),
             peak_applied_torque_nm=peak(record["tau_applied"]),
-            torque_rate_rms_percent=torque_rate_rms_percent(record["tau_commanded"]),
+            # the commands sent, one after the other (a burst sends none)
+            torque_rate_rms_percent=torque_rate_rms_percent(record["tau_commanded"][record["computed"]]),
             peak_integral_rad_s=peak(record["internals"].get("int_e", np.empty(0))),
             saturated_periods=sim.saturations.copy(),
             hold_periods=sim.hold_periods,
+            hold_share=float(np.mean(record["drive_hold"])) if len(mode) else math.nan,
+            max_command_age_periods=int(ages.max()) if len(ages) else -1,
+            periods_not_computed=int(np.count_nonzero(~record["computed"])),
+            commands_superseded=int(record["superseded"].sum()),
             command_timeouts=sim.command_timeouts,
             commands_lost=int(record["lost"].sum()),
             non_finite_commands=non_finite,
