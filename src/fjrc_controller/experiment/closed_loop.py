@@ -20,7 +20,7 @@ time 0 at sim time ``start_s`` (``fjrc-run``: the first state answered, then its
 - 0, lockstep: the command computed from the state at t_k drives the period from t_k
   (``Simulator.advance``), as the lockstep simulator node applies each answer. Nothing is lost
   there (a lost command stalls that loop until the controller sends it again), so
-  ``share_lost`` must be 0.
+  ``share_lost`` must be 0 and there are no ``bursts``.
 - d >= 1, realtime, on a synthetic clock equal to sim time: the command computed from the
   state at t_k arrives at t_{k+d} (``Simulator.submit``) and drives the periods from there on
   (``Simulator.advance_realtime`` at the period's end); d = 1 is a loop across processes that
@@ -29,11 +29,13 @@ time 0 at sim time ``start_s`` (``fjrc-run``: the first state answered, then its
   ``command_timeout_s``, then the drives hold (``command_timeouts``). Before the first command
   arrives the drives hold (no timeout).
 - ``delay_jitter_periods`` = (lo, hi), realtime, a loaded machine: each command's delay is drawn
-  in [lo, hi] periods; the drives take the newest command they have received by the state it
-  answers, one arriving after a newer one is never applied. ``bursts``: the machine stalls, the
-  controller computes nothing during a burst (those period rows: ``computed`` False, no command,
-  the supervisor's mode unchanged) and nothing arrives at the drives until its end. The schedule,
-  its rules and the seeded draws' order: :mod:`fjrc_controller.experiment.latency_schedule`.
+  in [lo, hi] periods; the drives take the newest command they have received, newest by the state
+  it answers (its stamp): one arriving after a newer one is never applied.
+- ``bursts`` (realtime, with either): the machine stalls, the controller computes nothing during
+  a burst (those period rows: ``computed`` False, a NaN command, the supervisor's mode unchanged)
+  and nothing arrives at the drives until its end.
+
+The schedule, its rules and the seeded draws' order: :mod:`fjrc_controller.experiment.latency_schedule`.
 
 Each period row records the age of the command in force (``command_age_periods``: the period it
 drives minus the state period it answers, 0 in lockstep, -1 where the drives hold) before the
@@ -153,8 +155,8 @@ def plant_robot(
 
 @dataclass(frozen=True)
 class LoopOptions:
-    """How one run goes (module docstring): sim seconds, reference timing, command delay and loss,
-    what is recorded beyond the states and torques."""
+    """How one run goes (module docstring): sim seconds, reference timing, the commands' latency
+    (delay, drawn delays, bursts, loss), what is recorded beyond the states and torques."""
 
     duration_s: float
     arrives_s: float = 0.0  # sim time from which the supervisor has the reference
@@ -263,7 +265,7 @@ class LoopRun:
     tau_applied: np.ndarray  # (N, 6) what the drives applied over period k (saturated; their hold), Nm
     mode: np.ndarray  # (N,) int8, index into MODES: the supervisor's mode at tick k
     drive_hold: np.ndarray  # (N,) bool: the drives held over period k (realtime, no fresh command)
-    lost: np.ndarray  # (N,) bool: command k never arrived (the last delay_periods are in flight at the end)
+    lost: np.ndarray  # (N,) bool: command k never arrived (one still in flight at the end is not lost)
     computed: np.ndarray  # (N,) bool: the controller answered state k (False: a burst stalled it)
     # (N,) int: periods from state k to the arrival of its command at the drives (0 in lockstep; bursts
     # included; also for a lost one, when it was due), -1 where none was computed
