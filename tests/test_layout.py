@@ -63,6 +63,7 @@ ROS_FREE = (
     "fjrc_controller.experiment.closed_loop",
     "fjrc_controller.experiment.ablation",
     "fjrc_controller.experiment.torque_rate",
+    "fjrc_controller.experiment.latency_schedule",
     "fjrc_controller.control.margins",
     "fjrc_sim.friction",
     "fjrc_sim.sensors",
