@@ -20,7 +20,8 @@ every law: it is part of the measurement chain, not of a law).
    over every scenario and configuration: first their stability (the largest radius, until it is
    below 1), then their smallest damping ratio (capped at 0.1), then the same two figures of all
    the loop's poles. The first alpha whose gains keep every case stable with a smallest damping
-   ratio of at least --min-damping is the law's candidate.
+   ratio of at least --min-damping is the law's candidate; if none is, the least unstable one tried
+   (smallest spectral radius) is, and the runs decide.
 2. Runs: every law's candidate and its ideal-condition gains (config/controller.yaml), with each
    link filter, run on every scenario under --condition (the ROS-free closed loop, the plant's
    friction, quantization, noise and delay included) as fjrc-report runs them. A law's candidate is
@@ -61,7 +62,10 @@ from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 LAWS = ("ct_hinf", "ct_rigid", "pd_gravity", "singular_perturbation")
 ALPHAS = (1.0, 0.7, 0.5, 0.35, 0.25)
 FAST_FACTORS = (1.0, 4.0, 2.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.1, 0.05, 0.02)
-DAMPING_CAP = 0.1  # poles damped better than this do not count in the objective
+DAMPING_CAP = 0.1
+# laws that never read the link velocity: the controller's link filter changes nothing for them, so
+# they are searched and run once, without it, and stand for every cut-off
+LINK_VELOCITY_BLIND = ("pd_gravity",)  # poles damped better than this do not count in the objective
 
 
 def fast_gain(gains: ControllerGains, law: str) -> np.ndarray:
@@ -207,18 +211,33 @@ def search_law(evaluator: Evaluator, gains: ControllerGains, min_damping: float,
             best = evaluator.score(with_factors(gains, law, alpha, factors))
         tried.append((alpha, factors, best))
         if best[1] < 1.0 and best[2] >= min_damping:
-            return {"alpha": alpha, "factors": factors, "radius": best[1], "damping": best[2], "tried": tried}
-    return {"alpha": None, "factors": None, "radius": None, "damping": None, "tried": tried}
+            return {
+                "alpha": alpha,
+                "factors": factors,
+                "radius": best[1],
+                "damping": best[2],
+                "tried": tried,
+                "met": True,
+            }
+    # none meets the criterion: the least unstable of those tried (friction may still damp it in the
+    # runs, which decide)
+    alpha, factors, best = min(tried, key=lambda entry: (entry[2][1], -entry[2][2]))
+    return {
+        "alpha": alpha,
+        "factors": factors,
+        "radius": best[1],
+        "damping": best[2],
+        "tried": tried,
+        "met": False,
+    }
 
 
 def linear_stage(args, law: str, link_cutoff: float, setup: dict, progress) -> dict | None:
     """The linear search of ``law`` with the controller's link filter at ``link_cutoff`` Hz (0: none):
-    its controller section (flat keys), or None if no gains meet the criterion. Cached in
-    ``--work-dir`` as <law>_<cutoff>.yaml (the section, or an empty file for none)."""
+    its controller section (flat keys). Cached in ``--work-dir`` as <law>_<cutoff>.yaml."""
     cache = args.work_dir / f"{law}_{link_cutoff:g}.yaml"
     if cache.exists():
-        text = cache.read_text()
-        return flatten(yaml.safe_load(text)) if text.strip() else None
+        return flatten(yaml.safe_load(cache.read_text()))
     evaluator = Evaluator(
         law,
         setup["nominal"],
@@ -239,10 +258,12 @@ def linear_stage(args, law: str, link_cutoff: float, setup: dict, progress) -> d
             f"{damping:.4f}",
             file=sys.stderr,
         )
-    if result["alpha"] is None:
-        tqdm.write(f"{law}, link filter {link_cutoff:g} Hz: no gains found", file=sys.stderr)
-        cache.write_text("")
-        return None
+    if not result["met"]:
+        tqdm.write(
+            f"{law}, link filter {link_cutoff:g} Hz: no gains meet the criterion; the least unstable "
+            f"(alpha {result['alpha']:g}, spectral radius {result['radius']:.4f}) goes to the runs",
+            file=sys.stderr,
+        )
     section = controller_section(with_factors(setup["gains"], law, result["alpha"], result["factors"]), law)
     cache.write_text(yaml.safe_dump(section, sort_keys=False))
     return flatten(section)
@@ -337,6 +358,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     with tqdm(total=total, desc="linear search", unit="loop", file=sys.stderr) as progress:
         for law in args.laws:
             for cutoff in args.link_velocity_cutoffs:
+                if law in LINK_VELOCITY_BLIND and cutoff:
+                    continue
                 found[law, cutoff] = linear_stage(args, law, cutoff, setup, progress)
 
     condition = Condition.load(args.condition)
@@ -349,6 +372,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     cases, candidates = [], {}
     for cutoff in args.link_velocity_cutoffs:
         for law in args.laws:
+            if law in LINK_VELOCITY_BLIND and cutoff:
+                continue
             for kind, section in (("ideal_gains", {}), ("searched", found[law, cutoff])):
                 if section is None:
                     continue
@@ -358,11 +383,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 candidates[name] = (law, cutoff, controller)
                 cases += [AblationCase(name, str(path), scenario, law) for scenario in args.scenarios]
     print(f"2. runs under {condition.name}: {len(cases)} ({len(candidates)} candidates)", file=sys.stderr)
-    results = run_cases(cases, args.processes, sys.stderr)
-    (args.work_dir / "runs.json").write_text(json.dumps(results, indent=2))
+    cached = args.work_dir / "runs.json"
+    keys = [[case.row, case.scenario, case.law] for case in cases]
+    if cached.exists() and [[r["row"], r["scenario"], r["law"]] for r in json.loads(cached.read_text())] == keys:
+        results = json.loads(cached.read_text())  # the same candidates ran already
+        print(f"   (the runs of {cached})", file=sys.stderr)
+    else:
+        results = run_cases(cases, args.processes, sys.stderr)
+        cached.write_text(json.dumps(results, indent=2))
     by_candidate: dict[str, list[dict]] = {}
     for row in results:
-        by_candidate.setdefault(row["name"], []).append(row)
+        by_candidate.setdefault(row["row"], []).append(row)
     print(f"\n{'candidate':48s} {'stable':>6s} {'rate<=':>6s} {'RMS tool error per scenario [mm]':s}")
     scores = {}
     for name, rows in by_candidate.items():
@@ -378,7 +409,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for cutoff in args.link_velocity_cutoffs:
         chosen = {}
         for law in args.laws:
-            mine = [name for name, (l, c, _) in candidates.items() if l == law and c == cutoff]
+            runs_at = 0.0 if law in LINK_VELOCITY_BLIND else cutoff
+            mine = [name for name, (l, c, _) in candidates.items() if l == law and c == runs_at]
             chosen[law] = max(mine, key=lambda name: scores[name])
         total_score = (
             sum(scores[name][0] for name in chosen.values()),
@@ -391,7 +423,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"\nchosen: the link filter at {cutoff:g} Hz; " + ", ".join(chosen.values()))
     section = {"link_velocity_cutoff_hz": float(cutoff)}
     for name in chosen.values():
-        section.update(candidates[name][2])
+        section.update({k: v for k, v in candidates[name][2].items() if k != "link_velocity_cutoff_hz"})
     text = yaml.safe_dump({"fjrc_controller": {"ros__parameters": nested(section)}}, sort_keys=False)
     print(text)
     if args.out:

@@ -37,6 +37,9 @@ fjrc_sim:
 # condition (every law tuned by the same method; config/controller.yaml keeps the ideal ones).
 fjrc_controller:
   ros__parameters:
+    # Hz: the controller's low-pass on the measured link velocity, one for every law (the coarse link
+    # encoder's difference quotient is the noisiest signal a law gets); chosen by scripts/search_gains.py
+    link_velocity_cutoff_hz: 50.0
     friction_compensation:
       # the controller's friction model is 20 % low on the Coulomb and static levels and has no
       # viscous part (the plant's is 5 % of D): what an identification on another unit gives
@@ -45,3 +48,19 @@ fjrc_controller:
       stribeck_velocity_rad_s: 0.05
       viscous_nm_s_per_rad: 0.0
       sign_velocity_rad_s: 0.001
+    # the gains scripts/search_gains.py chose for this condition, per law (ideal ones: controller.yaml)
+    ct_hinf:
+      lambda1_per_s: [60.0, 60.0, 60.0, 60.0, 60.0, 60.0]
+      lambda2_per_s2: [900.0, 900.0, 900.0, 900.0, 900.0, 900.0]
+      elastic_kd_per_s: [600.0, 250.0, 600.0, 280.0, 280.0, 120.0]
+    ct_rigid:
+      lambda1_per_s: [2.0, 1.0, 2.0, 1.0, 1.0, 1.0]
+      lambda2_per_s2: [1.0, 0.25, 1.0, 0.25, 0.25, 0.25]
+      s_gain_nm_s_per_rad: [4.98, 984.0, 2.54, 43.6, 45.6, 21.2]
+    pd_gravity:
+      stiffness_nm_per_rad: [500000.0, 312500.0, 781200.0, 12500.0, 125000.0, 62500.0]
+      damping_nm_s_per_rad: [16940.0, 67760.0, 51840.0, 5184.0, 5184.0, 155.5]
+    singular_perturbation:
+      lambda1_per_s: [60.0, 60.0, 60.0, 60.0, 60.0, 60.0]
+      lambda2_per_s2: [900.0, 900.0, 900.0, 900.0, 900.0, 900.0]
+      fast_damping_nm_s_per_rad: [96800.0, 67760.0, 25920.0, 3629.0, 1296.0, 972.0]
