@@ -385,8 +385,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"2. runs under {condition.name}: {len(cases)} ({len(candidates)} candidates)", file=sys.stderr)
     cached = args.work_dir / "runs.json"
     keys = [[case.row, case.scenario, case.law] for case in cases]
-    if cached.exists() and [[r["row"], r["scenario"], r["law"]] for r in json.loads(cached.read_text())] == keys:
-        results = json.loads(cached.read_text())  # the same candidates ran already
+    previous = json.loads(cached.read_text()) if cached.exists() else []
+    if [[r["row"], r["scenario"], r["law"]] for r in previous] == keys:
+        results = previous  # the same candidates ran already
         print(f"   (the runs of {cached})", file=sys.stderr)
     else:
         results = run_cases(cases, args.processes, sys.stderr)
