@@ -45,7 +45,9 @@ def test_each_group_of_the_practical_condition_is_a_condition_file_of_its_keys_a
     names = [row.name for row in rows]
     # the practical condition has controller parameters: the "gains" row runs them on the ideal plant
     groups = ["friction", "encoders", "noise", "velocity_estimate", "delay"]
-    assert names == ["ideal", "gains", *groups, "practical"]
+    # no all_but_encoders: the noise is in counts of the encoders, its row has them
+    left_out = [f"all_but_{group}" for group in groups if group != "encoders"]
+    assert names == ["ideal", "gains", *groups, *left_out, "practical"]
     plant = practical.parameters("fjrc_sim")
     taken = {}
     for row in rows[1:-1]:
@@ -59,6 +61,19 @@ def test_each_group_of_the_practical_condition_is_a_condition_file_of_its_keys_a
     assert taken["noise"] == sorted([*ablation.ENCODER_KEYS, "sensors.noise_rms_counts"])
     assert taken["velocity_estimate"] == ["sensors.velocity", "sensors.velocity_cutoff_hz"]
     assert taken["delay"] == ["actuation_delay_periods"]
+    for group in groups:  # leave one out: every key no other group takes is gone (noise keeps encoders)
+        others = set().union(*(taken[other] for other in groups if other != group))
+        if group == "encoders":
+            assert set(taken[group]) <= others
+            continue
+        assert taken[f"all_but_{group}"] == sorted(others)
+    # the controller's friction model only where the plant has friction
+    for row in rows[1:-1]:
+        compensates = any(
+            key.startswith("friction_compensation.")
+            for key in Condition.load(row.condition).parameters("fjrc_controller")
+        )
+        assert compensates == any(key.startswith("friction.") for key in taken[row.name]), row.name
 
 
 def test_a_key_no_group_takes_and_a_group_that_takes_no_key_are_refused(tmp_path, stand_in):
@@ -71,7 +86,15 @@ def test_a_key_no_group_takes_and_a_group_that_takes_no_key_are_refused(tmp_path
 
 def test_a_group_row_has_the_conditions_controller_parameters_and_a_row_has_them_alone(tmp_path, stand_in):
     rows = ablation.ablation_rows(tmp_path, stand_in, Condition.load("ideal"), STAND_IN_GROUPS)
-    assert [row.name for row in rows] == ["ideal", "gains", "payload_com", "hold", "stand_in"]
+    assert [row.name for row in rows] == [
+        "ideal",
+        "gains",
+        "payload_com",
+        "hold",
+        "all_but_payload_com",
+        "all_but_hold",
+        "stand_in",
+    ]
     for row in rows[1:-1]:
         assert Condition.load(row.condition).parameters("fjrc_controller") == {
             "watchdog.max_tracking_error_rad": 0.06
@@ -95,15 +118,17 @@ def test_the_pool_gives_the_rows_the_loop_gives_in_this_process(tmp_path, payloa
     for row in inline + pooled:
         row.pop("wall_s")
     assert inline == pooled
-    assert [row["row"] for row in inline] == ["ideal", "gains", "payload_com", "payload_com_only"]
+    names = [row["row"] for row in inline]
+    assert names == ["ideal", "gains", "payload_com", "all_but_payload_com", "payload_com_only"]
     assert all(row["outcome"] == "stable" for row in inline), inline
-    ideal, gains, group, whole = (
+    ideal, gains, group, all_but, whole = (
         {key: value for key, value in row.items() if key not in ("row", "condition")} for row in inline
     )
     # the group's key reaches the plant; the condition's one group alone is the whole condition
     assert group["tool_rms_m"] != ideal["tool_rms_m"] and group == whole
     # the controller's stop bound changes nothing in a run that never comes near it
     assert gains == ideal
+    assert all_but == gains  # the one group left out: no plant key is left
     assert ideal["torque_rate_rms_percent_max"] == max(ideal["torque_rate_rms_percent"])
 
 

@@ -271,7 +271,14 @@ def test_the_ablation_is_a_section_of_the_results_and_collect_only_reuses_its_ru
         (row, scenario, law)
         for scenario in ablation.ABLATION_SCENARIOS
         for law in ("ct_rigid", "pd_gravity")
-        for row in ["ideal", "gains", *rows, "practical"]  # practical.yaml has controller parameters
+        # practical.yaml has controller parameters ("gains"); each group alone, then all but it
+        for row in [
+            "ideal",
+            "gains",
+            *rows,
+            *[f"all_but_{name}" for name in rows if name != "encoders"],
+            "practical",
+        ]
     ]
     assert [(case.row, case.scenario, case.law) for case in made] == expected
     runs = tmp_path / "runs"

@@ -18,9 +18,15 @@ to the condition is never silently left out of the ablation:
 
 One row a group: a condition file of that group's keys alone with the practical condition's
 controller section (its gains; written to ``<out>/ablation/<group>.yaml``, so ``fjrc-run
---conditions <that file>`` makes the same run over the nodes), and rows for the ideal condition,
-for the practical condition's controller section on the ideal plant (if it has one), and for the
-whole practical condition. Each on :data:`ABLATION_SCENARIOS` with every law, in the ROS-free
+--conditions <that file>`` makes the same run over the nodes); one row a group left out
+(``all_but_<group>``: every other group's keys; none for a group all of whose keys another group
+has, as noise has the encoders'), since the non-idealities interact (a velocity
+estimated from quantized, noisy positions is rougher than either alone); and rows for the ideal
+condition, for the practical condition's controller section on the ideal plant (if it has one),
+and for the whole practical condition. A group's controller keys
+(:attr:`AblationGroup.controller_prefixes`: friction's is the controller's friction model) are in a
+row only with that group's plant keys: a friction compensation on a plant without friction would be
+an error of its own. Each on :data:`ABLATION_SCENARIOS` with every law, in the ROS-free
 closed loop (:class:`~fjrc_controller.experiment.closed_loop.ClosedLoop`, equal to the nodes to
 the bit) timed as ``fjrc-run`` times a run (the sweep's timing:
 :mod:`fjrc_controller.experiment.sweep.worker`), in a pool of :data:`PROCESSES` worker processes.
@@ -69,14 +75,20 @@ class AblationGroup:
     name: str
     prefixes: tuple[str, ...]
     what: str  # a few words for the results document
+    # the controller's keys that answer this non-ideality (its friction model answers friction): in
+    # a row only with the plant keys of their group
+    controller_prefixes: tuple[str, ...] = ()
 
     def takes(self, key: str) -> bool:
         return key.startswith(self.prefixes)
 
+    def answers(self, key: str) -> bool:
+        return bool(self.controller_prefixes) and key.startswith(self.controller_prefixes)
+
 
 ENCODER_KEYS = ("sensors.motor_encoder_counts_per_rev", "sensors.link_encoder_counts_per_rev")
 ABLATION_GROUPS = (
-    AblationGroup("friction", ("friction.",), "motor-side friction"),
+    AblationGroup("friction", ("friction.",), "motor-side friction", ("friction_compensation.",)),
     AblationGroup("encoders", ENCODER_KEYS, "encoder quantization"),
     AblationGroup("noise", ("sensors.noise_", *ENCODER_KEYS), "encoder noise, on the quantized encoders"),
     AblationGroup("velocity_estimate", ("sensors.velocity",), "drive velocity estimate"),
@@ -134,17 +146,30 @@ def ablation_rows(
             "(fjrc_controller.experiment.ablation.ABLATION_GROUPS)"
         )
     directory.mkdir(parents=True, exist_ok=True)
+
+    def controller_for(present: Sequence[AblationGroup]) -> dict[str, Any]:
+        """The condition's controller section without the keys answering groups not in ``present``."""
+        absent = [group for group in groups if group not in present]
+        return {k: v for k, v in controller.items() if not any(group.answers(k) for group in absent)}
+
     rows = [AblationRow(IDEAL, "the ideal condition", ideal.path)]
     if controller:
         what = f"{practical.name}'s controller parameters on the ideal plant"
-        rows.append(_write_row(directory, "gains", what, {}, controller))
+        rows.append(_write_row(directory, "gains", what, {}, controller_for([])))
     for group in groups:
         keys = {key: value for key, value in plant.items() if group.takes(key)}
         if not keys:
             raise ParameterError(
                 f"condition {practical.path}: the ablation group {group.name!r} takes no key of it"
             )
-        rows.append(_write_row(directory, group.name, group.what, keys, controller))
+        rows.append(_write_row(directory, group.name, group.what, keys, controller_for([group])))
+    for group in groups:  # leave one out: what the whole condition costs without this non-ideality
+        others = [other for other in groups if other is not group]
+        keys = {key: value for key, value in plant.items() if any(other.takes(key) for other in others)}
+        if len(keys) == len(plant):  # every key of it is another group's too (encoders: noise's)
+            continue
+        what = f"the whole {practical.name} condition but {group.what}"
+        rows.append(_write_row(directory, f"all_but_{group.name}", what, keys, controller_for(others)))
     rows.append(AblationRow(practical.name, f"the whole {practical.name} condition", practical.path))
     return rows
 
@@ -374,10 +399,11 @@ def ablation_section(
         keys = f": {', '.join(sorted(k for k in plant if group.takes(k)))}" if group else ""
         described.append(f"- `{row.name}`: {row.what}{keys}")
     return (
-        f"### Ablation: each non-ideality of the {practical.name} condition alone\n\n"
-        "Each row's plant has one group of the condition's simulator parameters "
-        f"(fjrc_controller/experiment/ablation.py), with the {practical.name} condition's controller "
-        "parameters; in the ROS-free closed loop, errors of the true tool position.\n\n"
+        f"### Ablation: each non-ideality of the {practical.name} condition alone, and all but one\n\n"
+        "Each row's plant has one group of the condition's simulator parameters, or all groups but "
+        f"one (fjrc_controller/experiment/ablation.py), with the {practical.name} condition's controller "
+        "parameters (those answering a non-ideality, its friction model, only where that non-ideality "
+        "is); in the ROS-free closed loop, errors of the true tool position.\n\n"
         + "\n".join(described)
         + "\n\n"
         + ablation_table(results)
