@@ -7,8 +7,8 @@ Each law has two kinds of gains: the slow ones that set its link-error bandwidth
 of a_r, v_r and s for ct_hinf, ct_rigid and singular_perturbation; the motor stiffness of pd_gravity)
 and the fast ones that damp the elastic and motor modes, one per axis (ct_hinf: elastic_kd_per_s;
 singular_perturbation: fast_damping; ct_rigid: s_gain; pd_gravity: the motor damping). The
-controller may also low-pass the measured link velocity (``link_velocity_cutoff_hz``, one value for
-every law: it is part of the measurement chain, not of a law).
+controller may also low-pass the measured link velocity (``link_velocity_cutoff_hz``, per axis, one
+setting for every law: it is part of the measurement chain, not of a law).
 
 1. Linear search, per law and link filter cut-off, on the loop linearised at rest and sampled at the
    control period (:mod:`fjrc_controller.control.margins`) with the given delay and drive velocity
@@ -232,10 +232,33 @@ def search_law(evaluator: Evaluator, gains: ControllerGains, min_damping: float,
     }
 
 
-def linear_stage(args, law: str, link_cutoff: float, setup: dict, progress) -> dict | None:
+Cutoff = tuple[float, ...]  # the link filter's cut-offs, Hz: one for every axis, or one per axis; 0 = none
+
+
+def cutoff_spec(text: str) -> Cutoff:
+    """argparse type: "100" (every axis) or "100,100,100,25,25,25" (per axis), Hz, >= 0."""
+    try:
+        values = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: one number or 6, comma-separated") from None
+    if len(values) not in (1, 6) or any(not math.isfinite(v) or v < 0.0 for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: one number or 6, comma-separated, each >= 0")
+    return values
+
+
+def label(cutoff: Cutoff) -> str:
+    return "-".join(f"{value:g}" for value in cutoff)
+
+
+def cutoff_value(cutoff: Cutoff) -> float | list[float]:
+    """As ``link_velocity_cutoff_hz`` is written."""
+    return float(cutoff[0]) if len(cutoff) == 1 else [float(value) for value in cutoff]
+
+
+def linear_stage(args, law: str, link_cutoff: Cutoff, setup: dict, progress) -> dict | None:
     """The linear search of ``law`` with the controller's link filter at ``link_cutoff`` Hz (0: none):
     its controller section (flat keys). Cached in ``--work-dir`` as <law>_<cutoff>.yaml."""
-    cache = args.work_dir / f"{law}_{link_cutoff:g}.yaml"
+    cache = args.work_dir / f"{law}_{label(link_cutoff)}.yaml"
     if cache.exists():
         return flatten(yaml.safe_load(cache.read_text()))
     evaluator = Evaluator(
@@ -246,21 +269,21 @@ def linear_stage(args, law: str, link_cutoff: float, setup: dict, progress) -> d
         setup["period_s"],
         args.delay_periods,
         args.velocity_cutoff_hz or None,
-        link_cutoff or None,
+        cutoff_value(link_cutoff) if any(link_cutoff) else None,
         setup["p"],
         setup["r"],
     )
     result = search_law(evaluator, setup["gains"], args.min_damping, progress)
     for alpha, factors, (_, radius, damping) in result["tried"]:
         tqdm.write(
-            f"{law:22s} link filter {link_cutoff:g} Hz, alpha {alpha:4.2f} fast x "
+            f"{law:22s} link filter {label(link_cutoff)} Hz, alpha {alpha:4.2f} fast x "
             f"{np.round(factors, 3).tolist()}: spectral radius {radius:.4f}, smallest damping ratio "
             f"{damping:.4f}",
             file=sys.stderr,
         )
     if not result["met"]:
         tqdm.write(
-            f"{law}, link filter {link_cutoff:g} Hz: no gains meet the criterion; the least unstable "
+            f"{law}, link filter {label(link_cutoff)} Hz: no gains meet the criterion; the least unstable "
             f"(alpha {result['alpha']:g}, spectral radius {result['radius']:.4f}) goes to the runs",
             file=sys.stderr,
         )
@@ -312,9 +335,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--velocity-cutoff-hz", type=float, default=500.0, help="0: exact velocities")
     parser.add_argument(
         "--link-velocity-cutoffs",
-        type=float,
+        type=cutoff_spec,
         nargs="+",
-        default=[0.0, 100.0, 50.0],
+        default=[(0.0,), (100.0,), (50.0,)],
         help="the controller's own low-pass on the link velocity to try (its link_velocity_cutoff_hz, Hz; "
         "0: none); one for every law",
     )
@@ -358,7 +381,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with tqdm(total=total, desc="linear search", unit="loop", file=sys.stderr) as progress:
         for law in args.laws:
             for cutoff in args.link_velocity_cutoffs:
-                if law in LINK_VELOCITY_BLIND and cutoff:
+                if law in LINK_VELOCITY_BLIND and any(cutoff):
                     continue
                 found[law, cutoff] = linear_stage(args, law, cutoff, setup, progress)
 
@@ -372,26 +395,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     cases, candidates = [], {}
     for cutoff in args.link_velocity_cutoffs:
         for law in args.laws:
-            if law in LINK_VELOCITY_BLIND and cutoff:
+            if law in LINK_VELOCITY_BLIND and any(cutoff):
                 continue
             for kind, section in (("ideal_gains", {}), ("searched", found[law, cutoff])):
                 if section is None:
                     continue
-                name = f"{law}_{kind}_link_{cutoff:g}hz"
-                controller = {**base, **section, "link_velocity_cutoff_hz": float(cutoff)}
+                name = f"{law}_{kind}_link_{label(cutoff)}hz"
+                controller = {**base, **section, "link_velocity_cutoff_hz": cutoff_value(cutoff)}
                 path = write_condition(args.work_dir / f"{name}.yaml", plant, controller)
                 candidates[name] = (law, cutoff, controller)
                 cases += [AblationCase(name, str(path), scenario, law) for scenario in args.scenarios]
     print(f"2. runs under {condition.name}: {len(cases)} ({len(candidates)} candidates)", file=sys.stderr)
-    cached = args.work_dir / "runs.json"
-    keys = [[case.row, case.scenario, case.law] for case in cases]
-    previous = json.loads(cached.read_text()) if cached.exists() else []
-    if [[r["row"], r["scenario"], r["law"]] for r in previous] == keys:
-        results = previous  # the same candidates ran already
-        print(f"   (the runs of {cached})", file=sys.stderr)
-    else:
-        results = run_cases(cases, args.processes, sys.stderr)
-        cached.write_text(json.dumps(results, indent=2))
+    cached = args.work_dir / "runs.json"  # the runs of every candidate run before, reused
+    previous = {
+        (r["row"], r["scenario"], r["law"]): r
+        for r in (json.loads(cached.read_text()) if cached.exists() else [])
+    }
+    missing = [case for case in cases if (case.row, case.scenario, case.law) not in previous]
+    print(f"   {len(cases) - len(missing)} of them ran before ({cached})", file=sys.stderr)
+    for row in run_cases(missing, args.processes, sys.stderr):
+        previous[row["row"], row["scenario"], row["law"]] = row
+    cached.write_text(json.dumps(list(previous.values()), indent=2))
+    results = [previous[case.row, case.scenario, case.law] for case in cases]
     by_candidate: dict[str, list[dict]] = {}
     for row in results:
         by_candidate.setdefault(row["row"], []).append(row)
@@ -410,7 +435,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for cutoff in args.link_velocity_cutoffs:
         chosen = {}
         for law in args.laws:
-            runs_at = 0.0 if law in LINK_VELOCITY_BLIND else cutoff
+            runs_at = (0.0,) if law in LINK_VELOCITY_BLIND else cutoff
             mine = [name for name, (l, c, _) in candidates.items() if l == law and c == runs_at]
             chosen[law] = max(mine, key=lambda name: scores[name])
         total_score = (
@@ -421,8 +446,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         best_per_cutoff[cutoff] = (total_score, chosen)
     cutoff = max(best_per_cutoff, key=lambda c: best_per_cutoff[c][0])
     chosen = best_per_cutoff[cutoff][1]
-    print(f"\nchosen: the link filter at {cutoff:g} Hz; " + ", ".join(chosen.values()))
-    section = {"link_velocity_cutoff_hz": float(cutoff)}
+    print(f"\nchosen: the link filter at {label(cutoff)} Hz; " + ", ".join(chosen.values()))
+    section = {"link_velocity_cutoff_hz": cutoff_value(cutoff)}
     for name in chosen.values():
         section.update({k: v for k, v in candidates[name][2].items() if k != "link_velocity_cutoff_hz"})
     text = yaml.safe_dump({"fjrc_controller": {"ros__parameters": nested(section)}}, sort_keys=False)

@@ -39,7 +39,10 @@ def stepped(plant, feedback, q, steps, x0, delays, cutoff_hz, link_cutoff_hz=Non
     p_prev = np.concatenate([x[:n], x[2 * n : 3 * n]])
     y = np.zeros(2 * n)
     a_filter = None if cutoff_hz is None else 1.0 - math.exp(-2 * math.pi * cutoff_hz * PERIOD_S)
-    b_filter = None if link_cutoff_hz is None else 1.0 - math.exp(-2 * math.pi * link_cutoff_hz * PERIOD_S)
+    b_filter = None
+    if link_cutoff_hz is not None:  # per axis, 0: that axis unfiltered
+        cutoffs = np.broadcast_to(np.asarray(link_cutoff_hz, dtype=float), (n,))
+        b_filter = np.where(cutoffs > 0, 1.0 - np.exp(-2 * np.pi * cutoffs * PERIOD_S), 1.0)
     w = np.zeros(n)
     out = [x.copy()]
     for _ in range(steps):
@@ -69,6 +72,7 @@ def stepped(plant, feedback, q, steps, x0, delays, cutoff_hz, link_cutoff_hz=Non
         ("ct_hinf_scheduled", [1] * 6, 500.0, 100.0),
         ("singular_perturbation", [0, 2, 1, 0, 3, 1], 250.0, None),
         ("ct_rigid", [1] * 6, None, 50.0),
+        ("ct_hinf_scheduled", [1] * 6, 500.0, [100.0, 100.0, 100.0, 0.0, 25.0, 25.0]),
         ("pd_gravity", [2] * 6, None, None),
     ],
 )

@@ -16,11 +16,12 @@ A loop may carry what a real implementation has between the plant and the law:
   y_k = y_{k-1} + a ((p_k - p_{k-1}) / T - y_{k-1}), a = 1 - exp(-2 pi f_c T), on both the link
   and the motor velocities. Quantization and noise are not linear and are left out.
 - ``link_velocity_cutoff_hz``: the controller's own first-order low-pass on the link velocity it is
-  given (the supervisor's ``link_velocity_cutoff_hz``), after the drive's estimate.
+  given (the supervisor's ``link_velocity_cutoff_hz``, per axis, 0 = none), after the drive's estimate.
 
 State of the sampled loop: [x_k (24), z_{k-1} (6, laws with an integral), p_{k-1}, y_{k-1} (12 + 12,
 with a velocity estimate), w_{k-1} (6, with the link velocity filter), u_{k-1} .. u_{k-D} (6 D, D the
-largest delay)]. Stable iff its spectral radius is below 1. Friction is not in it: it is a disturbance the loop rejects, measured by runs.
+largest delay)]. Stable iff its spectral radius is below 1. Friction is not in it: it is a
+disturbance the loop rejects, measured by runs.
 """
 
 from __future__ import annotations
@@ -121,7 +122,7 @@ def closed_loop(
     loop_gain: float = 1.0,
     delay_periods: int | Sequence[int] = 0,
     velocity_cutoff_hz: float | None = None,
-    link_velocity_cutoff_hz: float | None = None,
+    link_velocity_cutoff_hz: float | Sequence[float] | None = None,
 ) -> np.ndarray:
     """The sampled loop's transition matrix (module docstring): ``feedback`` scaled by
     ``loop_gain``, commands ``delay_periods`` late (per axis), velocities exact or estimated, the
@@ -140,8 +141,13 @@ def closed_loop(
     sizes = {"x": 4 * n, "z": n if has_integral else 0, "p": 2 * n if filtered else 0}
     sizes["y"] = sizes["p"]
     link_filtered = link_velocity_cutoff_hz is not None
-    if link_filtered and not (math.isfinite(link_velocity_cutoff_hz) and link_velocity_cutoff_hz > 0.0):
-        raise ValueError(f"link_velocity_cutoff_hz must be > 0, got {link_velocity_cutoff_hz}")
+    if link_filtered:  # per axis (or one number), 0 = that axis unfiltered
+        link_cutoffs = np.broadcast_to(np.asarray(link_velocity_cutoff_hz, dtype=float), (n,))
+        valid = np.all(np.isfinite(link_cutoffs)) and np.all(link_cutoffs >= 0.0)
+        if not (valid and np.any(link_cutoffs > 0.0)):
+            raise ValueError(
+                f"link_velocity_cutoff_hz must be >= 0 and not all 0, got {link_velocity_cutoff_hz}"
+            )
     sizes["w"] = n if link_filtered else 0
     sizes["u"] = n * depth
     offsets, total = {}, 0
@@ -165,8 +171,8 @@ def closed_loop(
     else:
         measured = x
     if link_filtered:  # w_k = w_{k-1} + b (v_k - w_{k-1}) on the link velocity the law would get
-        gain = 1.0 - math.exp(-2.0 * math.pi * link_velocity_cutoff_hz * period_s)
-        w_now = (1.0 - gain) * pick("w") + gain * measured[n : 2 * n]
+        gain = np.where(link_cutoffs > 0.0, 1.0 - np.exp(-2.0 * np.pi * link_cutoffs * period_s), 1.0)
+        w_now = (1.0 - gain)[:, None] * pick("w") + gain[:, None] * measured[n : 2 * n]
         measured = np.vstack([measured[:n], w_now, measured[2 * n :]])
     u_now = fx @ measured + (fz @ z_now if has_integral else 0.0)
     applied = np.zeros((n, total))

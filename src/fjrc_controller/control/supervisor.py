@@ -34,8 +34,8 @@ velocity is added to the law's torque, for every law alike (internals ``tau_fric
 on the reference, not on the measured velocity: the estimate's noise and lag never reach it, and at a
 reversal it changes sign when the reference does.
 
-Link velocity filter (``link_velocity_cutoff_hz``, 0 = none, the default): the measured link
-velocity passes a first-order low-pass, y_k = y_{k-1} + a (v_k - y_{k-1}), a = 1 - exp(-2 pi f_c T),
+Link velocity filter (``link_velocity_cutoff_hz``, per axis or one number, 0 = none, the default):
+the measured link velocity passes a first-order low-pass, y_k = y_{k-1} + a (v_k - y_{k-1}), a = 1 - exp(-2 pi f_c T),
 on every state (holds included, so it is settled when tracking starts) before the law sees it. A link
 encoder is much coarser than a motor encoder seen through its gear (2^22 counts per link revolution
 against 2^20 x 90..220), so the drive's difference quotient of q is the noisiest signal a law gets:
@@ -94,7 +94,7 @@ class SupervisorConfig:
     # the controller's nominal model of the drives' friction, added while tracking (module docstring)
     friction_compensation: FrictionModel = field(default_factory=FrictionModel.none)
     # Hz, 0 = none: first-order low-pass on the measured link velocity before the law (module docstring)
-    link_velocity_cutoff_hz: float = 0.0
+    link_velocity_cutoff_hz: np.ndarray | float = 0.0  # per axis (or one number); 0 = none there
 
     @classmethod
     def from_parameters(cls, read: ParameterReader, n_joints: int = 6) -> "SupervisorConfig":
@@ -108,7 +108,9 @@ class SupervisorConfig:
             ),
             max_tracking_error_rad=read.number("watchdog.max_tracking_error_rad", positive=True),
             friction_compensation=FrictionModel.from_parameters(read, n_joints, "friction_compensation."),
-            link_velocity_cutoff_hz=read.number("link_velocity_cutoff_hz", default=0.0, non_negative=True),
+            link_velocity_cutoff_hz=read.vector(
+                "link_velocity_cutoff_hz", n_joints, default=[0.0] * n_joints, non_negative=True
+            ),
         )
         if config.max_start_error_rad > config.max_tracking_error_rad:
             # tracking would start from an error that stops it on the next tick
@@ -153,8 +155,12 @@ class Supervisor:
         self._period_s = config.control_period_s
         self._stale_after_s = config.stale_after_periods * config.control_period_s
         self._friction = None if config.friction_compensation.is_zero else config.friction_compensation
-        cutoff = config.link_velocity_cutoff_hz
-        self._link_filter_gain = 1.0 - math.exp(-2.0 * math.pi * cutoff * self._period_s) if cutoff else None
+        cutoff = np.broadcast_to(np.asarray(config.link_velocity_cutoff_hz, dtype=float), (6,))
+        self._link_filter_gain = None  # per axis; 1 where unfiltered; None: no axis filtered
+        if np.any(cutoff > 0.0):
+            gain = 1.0 - np.exp(-2.0 * np.pi * cutoff * self._period_s)
+            self._link_filter_gain = np.where(cutoff > 0.0, gain, 1.0)
+            self._link_unfiltered = cutoff == 0.0
         self._link_velocity: np.ndarray | None = None  # the filter's output, None until the first state
 
     @property
@@ -224,6 +230,7 @@ class Supervisor:
                 self._link_velocity = np.array(v, dtype=float)
             else:
                 self._link_velocity += self._link_filter_gain * (v - self._link_velocity)
+                self._link_velocity[self._link_unfiltered] = v[self._link_unfiltered]  # exactly v there
             v = self._link_velocity.copy()
         if self._reference is None:
             return self._hold(Mode.HOLD_NO_REFERENCE, q, theta, theta_dot, event)
