@@ -61,6 +61,53 @@ fjrc_controller:
       stiffness_nm_per_rad: [9.55e+5, 9.55e+5, 5.12e+5, 5.12e+4, 5.12e+4, 1.92e+4]
       damping_nm_s_per_rad: [3.04e+4, 3.04e+4, 1.63e+4, 1629.0, 1629.0, 611.0]
 
+    # The supervisor's latency-tolerant mode (src/fjrc_controller/control/latency_mode.py): on the
+    # loop's actuation latency (the age in periods of the command in force at the drives, as they
+    # report it on /fjrc_sim/command_latency), its 99th percentile over latency.window_s, it tracks
+    # with the law's gains above (normal), with the law on the gains of its block here
+    # (latency_tolerant), or holds the arm (hold_latency). Lockstep measures no latency: normal.
+    latency_tolerant:
+      enabled: true          # false: the law's gains whatever the latency
+      # s, > 0: how long the latency must stay at or below a mode's way back before it is taken
+      # (hysteresis: a latency hovering at a threshold does not switch the gains back and forth)
+      leave_after_s: 0.5
+      # Per built-in law, whole periods >= 0 (tests/test_latency_mode.py checks them against
+      # fjrc_controller.control.margins.delay_margin of the gains, 8 configurations along the
+      # default path, exact velocities):
+      #   enter_above_periods: p99 above this: the tolerant gains. The delay margin of the law's
+      #     gains above on the nominal and the payload_0kg plants, the smaller (at least 0).
+      #   leave_below_periods: p99 at or below this for leave_after_s: the law's gains again
+      #     (<= enter_above_periods; absent: enter_above_periods).
+      #   hold_above_periods: p99 of the fresh commands' ages above this: the hold. The delay
+      #     margin of the tolerant gains on the nominal plant (>= enter_above_periods).
+      # and any of the law's own keys, which replace its value for the tolerant gains.
+      ct_hinf:
+        enter_above_periods: 0
+        hold_above_periods: 6
+        # the configuration-independent robust term -W N^(q) s (scheduled_bandwidth_rad_per_s
+        # above) and a weaker damping of the elastic modes, 1/s: delay margin 6 periods
+        robust_term: scheduled
+        elastic_kd_per_s: [150.0, 125.0, 105.0, 80.0, 80.0, 160.0]
+      ct_rigid:
+        # its gains above tolerate 10 periods and more on the nominal plant: the same gains
+        enter_above_periods: 0
+        hold_above_periods: 10
+      pd_gravity:
+        enter_above_periods: 0
+        hold_above_periods: 6
+        # 8, 3, 5, 5, 3, 3 Hz motor loops J w^2, damping ratios 0.7 (0.5 on joint 4, 0.25 on
+        # joint 6) 2 zeta J w, with the drives' J: delay margin 6 periods
+        stiffness_nm_per_rad: [6.11e+5, 8.6e+4, 1.28e+5, 1.28e+4, 4.6e+3, 1.73e+3]
+        damping_nm_s_per_rad: [1.7e+4, 6390.0, 5700.0, 407.0, 342.0, 45.8]
+      singular_perturbation:
+        enter_above_periods: 0
+        hold_above_periods: 6
+        # a 20 rad/s link-error pair on joint 1, fast damping 0.1 to 0.35 of the above: delay
+        # margin 6 periods
+        lambda1_per_s: [40.0, 60.0, 60.0, 60.0, 60.0, 60.0]
+        lambda2_per_s2: [400.0, 900.0, 900.0, 900.0, 900.0, 900.0]
+        fast_damping_nm_s_per_rad: [9680.0, 19360.0, 18144.0, 1814.4, 1814.4, 777.6]
+
     # rad s, > 0: |Int(e)| clamp per joint (anti-windup); the scenarios need at most 4e-4 rad s
     integral_limit_rad_s: 0.005
     # The controller's model of the drives' friction (the simulator's friction.* formula, its own

@@ -22,6 +22,17 @@ from the quickest recent delivery, and the computation time
 ``/effort_controller/latency`` (``fjrc_msgs_bridge.scalars``, the figures ``STATE_AGE_FIGURES``)
 and over the last ``latency.window_s`` with the counters.
 
+Latency-tolerant mode (``latency_tolerant.*``, :mod:`fjrc_controller.control.latency_mode`): the
+supervisor is fed the loop's actuation latency once per period, the drives' own report of the age
+of the command in force (``/fjrc_sim/command_latency``, the figures ``COMMAND_AGE_FIGURES``, each
+message checked: a malformed one is rejected and counted as ``rejected_command_latency_<check>``);
+while none has come for ``DRIVE_REPORT_TIMEOUT_S``, its own state age per tick, floor(age) + 1
+periods. A lockstep loop empties the window (no latency). Each switch of gains is logged once with
+the p99 and the threshold; /diagnostics carries the latency mode (``latency_mode``: its index in
+``LATENCY_MODES``: 0 normal, 1 latency_tolerant, 2 hold_latency), both p99s, the switches into each
+mode (``switches_to_<mode>``), the sim seconds in each (``seconds_in_<mode>``), and
+``latency_from_drive`` (1 while the drives' reports are the source).
+
 Scheduling: ``thread_priority`` (SCHED_FIFO) at start; ``realtime_thread_priority`` once the
 simulator says, on the latched ``/fjrc_sim/mode``, that the loop is realtime (back to
 ``thread_priority`` if it says lockstep). A refusal (no rtprio limit, no CAP_SYS_NICE) is said
@@ -38,6 +49,7 @@ recorder too; without a reference it holds, says ready, and the trajectory node 
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 
@@ -49,6 +61,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
+from fjrc_controller.control.latency_mode import PREFIX as LATENCY_TOLERANT_PREFIX
+from fjrc_controller.control.latency_mode import tolerant_law_from_parameters
 from fjrc_controller.control.laws import law_from_parameters
 from fjrc_controller.control.supervisor import Mode, Supervisor, SupervisorConfig
 from fjrc_controller.trajectory.reference import reference_from_knots
@@ -60,7 +74,13 @@ from fjrc_msgs_bridge.joint_state import JointSample, JointStateDecoder
 from fjrc_msgs_bridge.limits import JointLimits, StateBounds
 from fjrc_msgs_bridge.parameters import ParameterReader
 from fjrc_msgs_bridge.runtime.delivery import matched_every_known_subscriber
-from fjrc_msgs_bridge.runtime.latency import STATE_AGE_FIGURES, WINDOW_KEY, StateAge, window_periods
+from fjrc_msgs_bridge.runtime.latency import (
+    COMMAND_AGE_FIGURES,
+    STATE_AGE_FIGURES,
+    WINDOW_KEY,
+    StateAge,
+    window_periods,
+)
 from fjrc_msgs_bridge.runtime.node import LogThrottle, node_parameters, run_node
 from fjrc_msgs_bridge.runtime.scheduling import (
     LOOP_MODE_TOPIC,
@@ -70,7 +90,9 @@ from fjrc_msgs_bridge.runtime.scheduling import (
     use_normal_scheduling,
 )
 from fjrc_msgs_bridge.scalars import ScalarsEncoder
+from fjrc_msgs_bridge.serialized import Float64MultiArrayLayout
 from fjrc_msgs_bridge.trajectory import knots_from_msg
+from fjrc_sim.node import COMMAND_LATENCY_TOPIC
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 LATCHED = QoSProfile(
@@ -91,17 +113,25 @@ STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 OUTPUT_QOS = QoSProfile(
     depth=10_000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
+# The drives' per-period latency reports: a stall of this node up to 100 periods loses none of them
+DRIVE_REPORT_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# s (wall): without a drive report for this long, the state age is the latency source
+DRIVE_REPORT_TIMEOUT_S = 0.1
+_AGE = COMMAND_AGE_FIGURES.index("age_periods")
+_FRESH = COMMAND_AGE_FIGURES.index("fresh")
 
 
 class ControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("fjrc_controller", automatically_declare_parameters_from_overrides=True, **kwargs)
-        read = ParameterReader(node_parameters(self), "fjrc_controller")
+        params = node_parameters(self)
+        read = ParameterReader(params, "fjrc_controller")
         description = RobotDescription.from_parameters(read)
         # the nominal ("hat") model: the controller never sees the plant's scale factors
         self.nominal = FlexibleJointRobot.build(description)
         self.law_name, law = law_from_parameters(read, self.nominal)
-        self.supervisor = Supervisor(SupervisorConfig.from_parameters(read), law, self.nominal)
+        tolerant = tolerant_law_from_parameters(params, self.nominal, law)
+        self.supervisor = Supervisor(SupervisorConfig.from_parameters(read), law, self.nominal, tolerant)
         self._publish_internals = read.boolean("publish_internals", default=True)
         diagnostics_period_s = read.number("diagnostics_period_s", positive=True)
         startup_wait_s = read.number("startup_wait_s", non_negative=True)
@@ -110,7 +140,8 @@ class ControllerNode(Node):
         period_s = self.supervisor.config.control_period_s
         window = window_periods(read.number(WINDOW_KEY), period_s, WINDOW_KEY, "fjrc_controller")
         placement = ThreadPlacement.from_parameters(read)
-        read.reject_unknown(["robot.", "lmi."])
+        # latency_tolerant.*: each key checked by tolerant_law_from_parameters
+        read.reject_unknown(["robot.", "lmi.", LATENCY_TOLERANT_PREFIX])
 
         self._names = description.joint_names
         self._limits = JointLimits.of_robot(self.nominal)
@@ -142,6 +173,12 @@ class ControllerNode(Node):
         self._fifo_refusal_said = False
         self.state_age = StateAge(round(period_s * 1e9), window)
         self._latency = ScalarsEncoder(STATE_AGE_FIGURES)
+        figures = len(COMMAND_AGE_FIGURES)  # the layout the simulator's ScalarsEncoder writes
+        self._drive_report = Float64MultiArrayLayout(
+            [(",".join(COMMAND_AGE_FIGURES), figures, figures)], 0, figures
+        )
+        self.drive_reports = 0
+        self._drive_report_s = -math.inf  # monotonic time of the last one
 
         self._command_pub = self.create_publisher(
             Float64MultiArray, "/effort_controller/commands", OUTPUT_QOS
@@ -158,12 +195,28 @@ class ControllerNode(Node):
             JointTrajectory, "/effort_controller/joint_trajectory", self._on_trajectory, LATCHED
         )
         self.create_subscription(String, LOOP_MODE_TOPIC, self._on_loop_mode, LATCHED)
+        self.create_subscription(
+            Float64MultiArray, COMMAND_LATENCY_TOPIC, self._on_drive_report, DRIVE_REPORT_QOS, raw=True
+        )
         self.create_timer(diagnostics_period_s, self.publish_diagnostics)
         placed = placement.apply()
         if placed:
             self.get_logger().info(placed)
         self._schedule(thread_priority, "thread_priority")
-        self.get_logger().info(f"law {self.law_name}; waiting for a state and a reference")
+        self.get_logger().info(
+            f"law {self.law_name}, {self._latency_mode_summary()}; waiting for a state and a reference"
+        )
+
+    def _latency_mode_summary(self) -> str:
+        config = self.supervisor.latency.config
+        if not config.active:
+            reason = "off" if not config.enabled else "off for a law class (no delay margin known)"
+            return f"latency-tolerant mode {reason}"
+        limits = config.thresholds
+        return (
+            f"latency-tolerant gains above a command age p99 of {limits.enter_above_periods} periods, "
+            f"the hold above {limits.hold_above_periods}"
+        )
 
     # -- inputs -------------------------------------------------------------------------
     def _reject(self, topic: str, error: MessageRejected) -> None:
@@ -205,8 +258,25 @@ class ControllerNode(Node):
             f"sim time {knots.start_s:.3f} s"
         )
 
+    def _on_drive_report(self, data: bytes) -> None:
+        read = self._drive_report.read(data)
+        if read is None:
+            self._reject(COMMAND_LATENCY_TOPIC, MessageRejected("command_latency_layout", "not the figures"))
+            return
+        values = read[0]
+        age, fresh = float(values[_AGE]), float(values[_FRESH])
+        if math.isnan(age) or age < 0.0 or fresh not in (0.0, 1.0):
+            detail = f"age_periods {age} (>= 0 or inf), fresh {fresh} (0 or 1)"
+            self._reject(COMMAND_LATENCY_TOPIC, MessageRejected("command_latency_value", detail))
+            return
+        self.drive_reports += 1
+        self._drive_report_s = time.monotonic()
+        self.supervisor.latency_measured(age, fresh == 1.0)
+
     def _on_loop_mode(self, msg: String) -> None:
         self.loop_mode = msg.data
+        if msg.data == "lockstep":  # each command answers the state it advances from: no latency
+            self.supervisor.latency.reset_measurements()
         self._schedule(fifo_priority_for(msg.data, *self._priorities), f"{msg.data} loop")
 
     def _schedule(self, priority: int, why: str) -> None:
@@ -269,7 +339,10 @@ class ControllerNode(Node):
         self._command_pub.publish(self._last_command)
         self.commands_sent += 1
         if measured:
-            self.state_age.ticked(link.stamp_ns, arrived_s, time.monotonic())
+            sent_s = time.monotonic()
+            self.state_age.ticked(link.stamp_ns, arrived_s, sent_s)
+            if sent_s - self._drive_report_s > DRIVE_REPORT_TIMEOUT_S:  # no drive reports: its own
+                self.supervisor.latency_measured(math.floor(self.state_age.age.latest_periods) + 1, True)
         if self._publish_internals and result.internals:
             self._internals_pub.publish(self._internals.encode(stamp_s, result.internals))
         if measured:
@@ -309,6 +382,10 @@ class ControllerNode(Node):
         }
         if self.loop_mode != "lockstep":
             counters.update(self.state_age.counters())
+        counters.update(self.supervisor.latency.counters())
+        from_drive = time.monotonic() - self._drive_report_s <= DRIVE_REPORT_TIMEOUT_S
+        counters["latency_from_drive"] = int(from_drive)
+        counters["drive_latency_reports"] = self.drive_reports
         level = WARN if self.rejected else OK
         self._diagnostics_pub.publish(
             diagnostics_msg(max(now_s, 0.0), self.get_name(), counters, level, self.supervisor.mode.value)

@@ -47,6 +47,14 @@ simulator's divergence bounds, say): the supervisor switches to the hold
 (``hold_tracking_lost``) at the pose where it tripped, says once which joint, how far and the
 bound, and stays there, whatever the state does, until a new reference is set; tracking then
 starts again through the start guard.
+
+Latency-tolerant mode (``latency_tolerant.*``, :mod:`fjrc_controller.control.latency_mode`): fed the
+loop's measured actuation latency (``latency_measured``, once per period), the supervisor tracks with
+the law's normal gains, with a second instance of the law on latency-tolerant gains, or holds
+(``hold_latency``) when the latency exceeds what those tolerate too; each switch is said once with
+the p99 and the threshold (and, between gains while tracking, the torque step). While tracking with
+latency measured, the internals carry ``latency_mode`` (the index in ``LATENCY_MODES``) and
+``latency_p99_periods``, the same on each joint, and at a switch of gains ``latency_torque_step_nm``.
 """
 
 from __future__ import annotations
@@ -58,6 +66,12 @@ from enum import Enum
 import numpy as np
 
 from fjrc_controller.control.desired_torque import DesiredTorqueModel, DesiredTorqueTable
+from fjrc_controller.control.latency_mode import (
+    LATENCY_MODES,
+    LatencyMode,
+    LatencySwitch,
+    LatencyTolerantConfig,
+)
 from fjrc_controller.control.laws import ControlLaw
 from fjrc_controller.trajectory.reference import SplineReference
 from fjrc_msgs_bridge.parameters import ParameterError, ParameterReader
@@ -81,6 +95,7 @@ class Mode(str, Enum):
     HOLD_STALE_STATE = "hold_stale_state"
     HOLD_FAR_FROM_REFERENCE = "hold_far_from_reference"
     HOLD_TRACKING_LOST = "hold_tracking_lost"
+    HOLD_LATENCY = "hold_latency"  # latency beyond the tolerant gains' margin (latency_mode.py)
 
 
 @dataclass(frozen=True)
@@ -95,6 +110,8 @@ class SupervisorConfig:
     friction_compensation: FrictionModel = field(default_factory=FrictionModel.none)
     # Hz, 0 = none: first-order low-pass on the measured link velocity before the law (module docstring)
     link_velocity_cutoff_hz: float = 0.0
+    # the latency-tolerant mode (latency_mode.py); built directly: off
+    latency_tolerant: LatencyTolerantConfig = field(default_factory=LatencyTolerantConfig)
 
     @classmethod
     def from_parameters(cls, read: ParameterReader, n_joints: int = 6) -> "SupervisorConfig":
@@ -109,6 +126,7 @@ class SupervisorConfig:
             max_tracking_error_rad=read.number("watchdog.max_tracking_error_rad", positive=True),
             friction_compensation=FrictionModel.from_parameters(read, n_joints, "friction_compensation."),
             link_velocity_cutoff_hz=read.number("link_velocity_cutoff_hz", default=0.0, non_negative=True),
+            latency_tolerant=LatencyTolerantConfig.from_parameters(read, read.number("control_period_s")),
         )
         if config.max_start_error_rad > config.max_tracking_error_rad:
             # tracking would start from an error that stops it on the next tick
@@ -128,16 +146,32 @@ class TickResult:
 
 
 class Supervisor:
-    def __init__(self, config: SupervisorConfig, law: ControlLaw, nominal: FlexibleJointRobot) -> None:
+    def __init__(
+        self,
+        config: SupervisorConfig,
+        law: ControlLaw,
+        nominal: FlexibleJointRobot,
+        tolerant_law: ControlLaw | None = None,
+    ) -> None:
+        """``tolerant_law``: the same law on its latency-tolerant gains
+        (:func:`~fjrc_controller.control.latency_mode.tolerant_law_from_parameters`; ``law`` itself
+        if they are its own); without it, or with ``latency_tolerant`` off, the law's gains whatever
+        the latency."""
         self.config = config
         self.law = law
+        self.tolerant_law = tolerant_law if config.latency_tolerant.active else None
+        self.latency = LatencySwitch(
+            config.latency_tolerant if self.tolerant_law is not None else LatencyTolerantConfig(),
+            config.control_period_s,
+        )
         self._nominal = nominal
         self._reference: SplineReference | None = None
         # h_d, h_d', h_d'' of the whole reference, computed once per reference on the control-period
         # grid (exact there, where the ticks fall): reading it costs less than the exact per-tick
         # evaluation (ct_hinf 37 against 43 us a tick compiled; in numpy the exact one is 4x the budget).
         # The table fills during the ticks (work_ahead), never in the callback that sets the reference
-        self._desired_model = DesiredTorqueModel(nominal) if getattr(law, "uses_desired_torque", False) else None
+        uses_desired = getattr(law, "uses_desired_torque", False)
+        self._desired_model = DesiredTorqueModel(nominal) if uses_desired else None
         self._desired_table: DesiredTorqueTable | None = None
         self._reference_start_s = 0.0
         self._last_stamp_s: float | None = None
@@ -156,6 +190,7 @@ class Supervisor:
         cutoff = config.link_velocity_cutoff_hz
         self._link_filter_gain = 1.0 - math.exp(-2.0 * math.pi * cutoff * self._period_s) if cutoff else None
         self._link_velocity: np.ndarray | None = None  # the filter's output, None until the first state
+        self._switched_gains = False  # normal <-> tolerant gains this tick, while tracking
 
     @property
     def has_reference(self) -> bool:
@@ -175,10 +210,12 @@ class Supervisor:
         self._reference = reference
         self._reference_start_s = start_s
         if self._desired_model is not None:
-            self._desired_table = DesiredTorqueTable(self._desired_model, reference, self.config.control_period_s)
+            self._desired_table = DesiredTorqueTable(
+                self._desired_model, reference, self.config.control_period_s
+            )
         self._check_start = True
         self._tracking_lost = False
-        self.law.reset()
+        self._reset_laws()
         return None
 
     def work_ahead(self) -> None:
@@ -199,6 +236,16 @@ class Supervisor:
         work_ahead had not reached them yet."""
         return 0 if self._desired_table is None else self._desired_table.nodes_on_demand
 
+    def latency_measured(self, age_periods: float, fresh: bool) -> None:
+        """One control period's actuation latency as the drives report it: the age in periods of
+        the command in force (inf: they held), and whether a fresh command took effect in it."""
+        self.latency.measured(age_periods, fresh)
+
+    def _reset_laws(self) -> None:
+        self.law.reset()
+        if self.tolerant_law is not None and self.tolerant_law is not self.law:
+            self.tolerant_law.reset()
+
     def reference_time(self, t: float) -> float:
         return t - self._reference_start_s
 
@@ -211,7 +258,7 @@ class Supervisor:
         event = None
         if self._last_stamp_s is not None and t < self._last_stamp_s:
             self.restarts += 1
-            self.law.reset()
+            self._reset_laws()
             event = f"state time went back from {self._last_stamp_s:.3f} s to {t:.3f} s: law reset"
             if self._reference is not None:
                 self._reference_start_s = t + max(0.0, self._reference_start_s - self._last_stamp_s)
@@ -225,6 +272,10 @@ class Supervisor:
             else:
                 self._link_velocity += self._link_filter_gain * (v - self._link_velocity)
             v = self._link_velocity.copy()
+        switch = self.latency.decide(t)
+        if switch is not None:
+            event = (event + "; " if event else "") + switch
+            self._switched_gains = self.mode is Mode.TRACKING and self.latency.mode is not LatencyMode.HOLD
         if self._reference is None:
             return self._hold(Mode.HOLD_NO_REFERENCE, q, theta, theta_dot, event)
         stale = self.stale(t, now_s) and not self._clock_grace_ticks
@@ -233,6 +284,8 @@ class Supervisor:
             return self._hold(Mode.HOLD_STALE_STATE, q, theta, theta_dot, event)
         if self._tracking_lost:
             return self._hold(Mode.HOLD_TRACKING_LOST, q, theta, theta_dot, event)
+        if self.latency.mode is LatencyMode.HOLD:
+            return self._hold(Mode.HOLD_LATENCY, q, theta, theta_dot, event)
         t_ref = self.reference_time(t)
         ref = self._reference.sample(t_ref)
         if self._check_start or self.mode is not Mode.TRACKING:
@@ -248,7 +301,7 @@ class Supervisor:
                 return self._hold(Mode.HOLD_FAR_FROM_REFERENCE, q, theta, theta_dot, event)
             self._check_start = False
             if self.mode is not Mode.TRACKING:
-                self.law.reset()
+                self._reset_laws()
         else:
             error = np.abs(ref.q - q)
             if error.max() > self.config.max_tracking_error_rad:
@@ -256,16 +309,37 @@ class Supervisor:
                 self._tracking_lost = True
                 event = (event + "; " if event else "") + (
                     f"tracking lost at t = {t:.3f} s: joint {joint + 1} is {error[joint]:.3f} rad from its "
-                    f"reference (at most {self.config.max_tracking_error_rad:g}): holding until a new reference"
+                    f"reference (at most {self.config.max_tracking_error_rad:g}): holding until a new "
+                    "reference"
                 )
                 return self._hold(Mode.HOLD_TRACKING_LOST, q, theta, theta_dot, event)
         self.mode = Mode.TRACKING
         self._hold_q = None
-        if self._desired_table is None:
-            tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, self._period_s)
-        else:
-            desired = self._desired_table.at(t_ref)
-            tau, internals = self.law.update(t, q, v, theta, theta_dot, ref, self._period_s, desired=desired)
+        measuring = self.tolerant_law is not None and self.latency.measuring
+        law, standby = self.law, None
+        if measuring and self.tolerant_law is not self.law:  # both compute (latency_mode.py)
+            standby = self.tolerant_law
+            if self.latency.mode is LatencyMode.TOLERANT:
+                law, standby = standby, law
+        keywords = {} if self._desired_table is None else {"desired": self._desired_table.at(t_ref)}
+        tau, internals = law.update(t, q, v, theta, theta_dot, ref, self._period_s, **keywords)
+        if measuring:
+            code = float(LATENCY_MODES.index(self.latency.mode))
+            internals = {
+                **internals,
+                "latency_mode": np.full(len(tau), code),
+                "latency_p99_periods": np.full(len(tau), self.latency.p99_periods),
+            }
+        if standby is not None:
+            other, _ = standby.update(t, q, v, theta, theta_dot, ref, self._period_s, **keywords)
+            if self._switched_gains:
+                step = tau - other
+                joint = int(np.argmax(np.abs(step)))
+                internals["latency_torque_step_nm"] = step
+                event = (event + "; " if event else "") + (
+                    f"torque step at the switch up to {abs(step[joint]):.3g} Nm (joint {joint + 1})"
+                )
+        self._switched_gains = False
         if self._friction is not None:
             compensation = self._friction.torque(ref.qd)
             tau = tau + compensation
@@ -274,10 +348,13 @@ class Supervisor:
 
     def hold_after_fault(self, q: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray) -> TickResult:
         """The hold command after the law failed this tick (a non-finite torque, say)."""
-        self.law.reset()
+        self._reset_laws()
         return self._hold(Mode.HOLD_STALE_STATE, q, theta, theta_dot, None)
 
-    def _hold(self, mode: Mode, q: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray, event: str | None) -> TickResult:
+    def _hold(
+        self, mode: Mode, q: np.ndarray, theta: np.ndarray, theta_dot: np.ndarray, event: str | None
+    ) -> TickResult:
+        self._switched_gains = False
         if self._hold_q is None or self.mode is not mode:
             self._hold_q = q.copy()
             self._hold_theta = theta.copy()

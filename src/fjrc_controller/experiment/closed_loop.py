@@ -40,6 +40,11 @@ The schedule, its rules and the seeded draws' order: :mod:`fjrc_controller.exper
 Each period row records the age of the command in force (``command_age_periods``: the period it
 drives minus the state period it answers, 0 in lockstep, -1 where the drives hold) before the
 simulator's own ``actuation_delay_periods``, which delays what the drives apply by its periods more.
+In a realtime loop the supervisor is fed that age after each period, from the first command on (inf
+where the drives hold, fresh where a newer command took effect), as the controller node is fed the
+drives' reports on /fjrc_sim/command_latency: its latency-tolerant mode
+(:mod:`fjrc_controller.control.latency_mode`) decides on them, and each period row records the mode
+(``latency_mode``); in lockstep nothing is fed.
 
 The supervisor is fed what the simulator's drives report (``Simulator.measured_vector``: the
 encoders' counts and the drives' velocity estimates, ``fjrc_sim.sensors``), as the controller node is
@@ -66,6 +71,7 @@ from typing import Any
 
 import numpy as np
 
+from fjrc_controller.control.latency_mode import LATENCY_MODES, tolerant_law_from_parameters
 from fjrc_controller.control.laws import ControlLaw, law_from_parameters
 from fjrc_controller.control.supervisor import Mode, Supervisor, SupervisorConfig
 from fjrc_controller.experiment.latency_schedule import (
@@ -234,6 +240,9 @@ class LoopSummary:
     command_timeouts: int  # the simulator's count: holds entered after a command had been in force
     commands_lost: int
     non_finite_commands: int  # the law's torque was not finite: the supervisor's hold was sent instead
+    latency_switches: int  # changes of the supervisor's latency mode from one tick to the next
+    # (len(LATENCY_MODES),) ticks in each latency mode (normal, latency_tolerant, hold_latency)
+    latency_mode_periods: np.ndarray
     tracking_lost_at_s: float | None  # first tick in the supervisor's tracking-error stop
     divergence: str | None  # why the simulator refused a step, None if it never did
 
@@ -264,6 +273,7 @@ class LoopRun:
     tau_commanded: np.ndarray  # (N, 6) computed from state row k, Nm
     tau_applied: np.ndarray  # (N, 6) what the drives applied over period k (saturated; their hold), Nm
     mode: np.ndarray  # (N,) int8, index into MODES: the supervisor's mode at tick k
+    latency_mode: np.ndarray  # (N,) int8, index into LATENCY_MODES: the supervisor's latency mode at tick k
     drive_hold: np.ndarray  # (N,) bool: the drives held over period k (realtime, no fresh command)
     lost: np.ndarray  # (N,) bool: command k never arrived (one still in flight at the end is not lost)
     computed: np.ndarray  # (N,) bool: the controller answered state k (False: a burst stalled it)
@@ -316,8 +326,9 @@ class ClosedLoop:
         ideal condition) from the nodes' files (module docstring).
 
         ``law``: None takes the controller's parameters' (the scenario's, else controller.yaml's), a
-        name replaces it as ``fjrc-run --law`` does, a law object is used as it is (built on the
-        nominal model of robot.yaml). ``initial_q_rad``: where the arm starts at rest (fjrc-run: the
+        name replaces it as ``fjrc-run --law`` does, both with the law's latency-tolerant instance as
+        the node builds it; a law object is used as it is (built on the nominal model of robot.yaml),
+        with its gains whatever the latency. ``initial_q_rad``: where the arm starts at rest (fjrc-run: the
         reference's start), else the simulator's ``initial_q_rad``."""
         sim_overrides = dict(sim_overrides or {})
         if initial_q_rad is not None:
@@ -326,13 +337,15 @@ class ClosedLoop:
         if isinstance(law, str):
             controller_overrides["law"] = law
         simulator = Simulator.from_files(condition_files(condition) + scenario_files(scenario), sim_overrides)
-        read = ParameterReader(
-            controller_parameters(scenario, controller_overrides, condition), CONTROLLER_NODE
-        )
+        params = controller_parameters(scenario, controller_overrides, condition)
+        read = ParameterReader(params, CONTROLLER_NODE)
         nominal = FlexibleJointRobot.build(RobotDescription.from_parameters(read))
+        tolerant = None
         if law is None or isinstance(law, str):
             _, law = law_from_parameters(read, nominal)
-        return cls(simulator, Supervisor(SupervisorConfig.from_parameters(read), law, nominal), nominal)
+            tolerant = tolerant_law_from_parameters(params, nominal, law)
+        supervisor = Supervisor(SupervisorConfig.from_parameters(read), law, nominal, tolerant)
+        return cls(simulator, supervisor, nominal)
 
     def run(self, reference: SplineReference, options: LoopOptions) -> LoopRun:
         """``options.duration_s`` of sim time (rounded to whole periods) over ``reference``."""
@@ -350,6 +363,8 @@ class ClosedLoop:
         commanded = np.empty((ticks, n))
         applied = np.empty((ticks, n))
         modes = np.empty(ticks, dtype=np.int8)
+        latency_modes = np.empty(ticks, dtype=np.int8)
+        latency_code = {mode: code for code, mode in enumerate(LATENCY_MODES)}
         drive_hold = np.zeros(ticks, dtype=bool)
         ages = np.zeros(ticks, dtype=np.int64)
         if realtime:
@@ -399,6 +414,7 @@ class ClosedLoop:
                 tau = result.tau
                 commanded[k] = tau
                 modes[k] = code[result.mode]
+                latency_modes[k] = latency_code[supervisor.latency.mode]
                 for name, value in result.internals.items():
                     column = signals.get(name)
                     if column is None:
@@ -412,6 +428,7 @@ class ClosedLoop:
             else:  # a burst: the controller's process does not run, its mode stays
                 commanded[k] = np.nan
                 modes[k] = code[supervisor.mode]
+                latency_modes[k] = latency_code[supervisor.latency.mode]
             holds_before = sim.hold_periods
             try:
                 if not realtime:
@@ -431,6 +448,9 @@ class ClosedLoop:
             drive_hold[k] = sim.hold_periods != holds_before
             if realtime:
                 ages[k] = -1 if drive_hold[k] else k - received
+                if received >= 0:  # as the drives report it (CommandAge): from the first command on
+                    fresh = taken[k] >= 0 and not drive_hold[k]
+                    supervisor.latency_measured(math.inf if drive_hold[k] else ages[k], fresh)
             t = sim.time_s
             states[k + 1] = plant.state_vector
             measured[k + 1] = sim.measured_vector
@@ -447,6 +467,7 @@ class ClosedLoop:
             tau_commanded=commanded[:done],
             tau_applied=applied[:done],
             mode=modes[:done],
+            latency_mode=latency_modes[:done],
             drive_hold=drive_hold[:done],
             lost=lost[:done],
             computed=computed[:done],
@@ -514,6 +535,8 @@ class ClosedLoop:
             command_timeouts=sim.command_timeouts,
             commands_lost=int(record["lost"].sum()),
             non_finite_commands=non_finite,
+            latency_switches=int(np.count_nonzero(np.diff(record["latency_mode"]))),
+            latency_mode_periods=np.bincount(record["latency_mode"], minlength=len(LATENCY_MODES)),
             tracking_lost_at_s=float(record["t"][lost_ticks[0]]) if lost_ticks.size else None,
             divergence=divergence,
         )
