@@ -75,6 +75,34 @@ fjrc_sim:
     # during period k + this (the drives apply G(initial_q_rad) until the first one comes out);
     # 0 = the period right after the state it answers (simulator.py docstring)
     actuation_delay_periods: 0
+    drive:
+      # what each axis's drive enforces whatever the commands (src/fjrc_sim/drive.py), after the
+      # actuation delay and the torque saturation. Per-axis values: one number or a list of 6
+      # (joint_1..joint_6); 0 = that limit off on that axis.
+      # Nm/s, >= 0: the applied torque changes by at most this x control_period_s per period.
+      # Default: each axis's torque limit (robot.yaml) per 1 ms period, as a drive's current loop
+      # slews full scale within a period. The largest step per period of the ideal runs (6 scenarios
+      # x 4 laws) is [4.8, 3885, 7977, 2.7, 513, 0.3] Nm (J2, J3, J5: the supervisor's switches
+      # between hold and tracking); the practical condition's ct_hinf steps joint_6 by 490 Nm per
+      # period (median): 200 Nm per period there lags the wrist loop into oscillation.
+      torque_rate_limit_nm_per_s: [1.2e+7, 2.0e+7, 1.0e+7, 2.0e+6, 2.0e+6, 1.0e+6]
+      # Nm, >= 0, below robot.plausibility.torque_limit_factor x the torque limit (the divergence
+      # bound): |K (theta - q)| of the true plant beyond this trips the axis into its protective
+      # hold (the motor hold of hold.*, toward where its motor was at the trip). 1.9 x the torque
+      # limits of robot.yaml: above the 1.8 x of a wrist stopped from 2 rad/s by the hold and of a
+      # realtime loop losing half its commands, below the divergence bound by about one torque
+      # limit (the overshoot after a trip) and still below it at a torque_limit_factor of 2; the
+      # ideal runs peak at 0.38 x this (J3).
+      gearbox_torque_limit_nm: [22800.0, 38000.0, 19000.0, 3800.0, 3800.0, 1900.0]
+      # in (0, 1): a held axis recovers only with |K (theta - q)| below this x its gearbox limit,
+      gearbox_recovery_fraction: 0.5
+      # Nm, > 0 on every axis with a gearbox limit: ... and with commands unsaturated and within
+      # this of the hold torque it applies. A quarter of the torque limits: a controller's own hold
+      # (its model's gravity, its own motor targets) is within it, a command swinging over the
+      # torque range is not ...
+      recovery_command_tolerance_nm: [3000.0, 5000.0, 2500.0, 500.0, 500.0, 250.0]
+      # periods, integer >= 1: ... both for this many periods in a row
+      recovery_periods: 50
     sensors:
       # what the drives report on /joint_states and /motor_states (src/fjrc_sim/sensors.py); the
       # true state goes to /sim/true_joint_states and /sim/true_motor_states. Defaults: exact.

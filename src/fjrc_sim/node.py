@@ -7,8 +7,11 @@ instant), ``/joint_states`` (link side: q, q', elastic torque h = K (theta - q))
 (``Simulator.measured_vector``, ``sensors.*``: h from the measured positions), the same two for
 the true state on ``/sim/true_joint_states`` and ``/sim/true_motor_states`` (for measurement
 and recording only: no controller subscribes them; equal to the measured ones with exact
-sensors), all stamped in simulated time, and its counters on ``/diagnostics``. The simulator
-is the clock source: it runs on wall time itself and refuses ``use_sim_time: true``.
+sensors), all stamped in simulated time, and its counters on ``/diagnostics`` (among them the
+drives' protection, ``fjrc_sim.drive``: periods rate-limited, gearbox trips and periods of
+protective hold per joint; each trip is logged as an ERROR, each recovery as a WARN, once, with
+the joint and its elastic torque). The simulator is the clock source: it runs on wall time
+itself and refuses ``use_sim_time: true``.
 
 - ``mode: lockstep``: the initial state is published at start; each accepted command advances
   one control period and the new state is published. Whenever a whole
@@ -69,6 +72,7 @@ from fjrc_msgs_bridge.runtime.node import (
 )
 from fjrc_msgs_bridge.runtime.scheduling import ThreadPlacement, use_fifo_scheduling
 from fjrc_msgs_bridge.serialized import ClockLayout, JointStateLayout
+from fjrc_sim.drive import DriveMode
 from fjrc_sim.modes import elastic_modes, format_modes
 from fjrc_sim.robot import N_JOINTS, RobotDescription
 from fjrc_sim.simulator import (
@@ -305,6 +309,12 @@ class SimulatorNode(Node):
             self._publish_diagnostics(ERROR, reason)
             self.stop_request.request(1, reason)
             return
+        for event in self.sim.drive_events:  # a gearbox trip or recovery: said once, as it happens
+            describe = event.describe(self.sim.robot.description.joint_names)
+            if event.mode is DriveMode.GEARBOX_HOLD:
+                self.get_logger().error(describe)
+            else:
+                self.get_logger().warning(describe)
         self._publish_state()
         now_ns = self.sim.time_ns
         if self._duration_ns and now_ns >= self._duration_ns:
@@ -357,6 +367,17 @@ class SimulatorNode(Node):
         values.update({f"rejected_{check}": count for check, count in sorted(self.rejected.items())})
         for name, count in zip(self.sim.robot.description.joint_names, self.sim.saturations):
             values[f"saturated_periods_{name}"] = int(count)
+        for name, limited, trips, held in zip(
+            self.sim.robot.description.joint_names,
+            self.sim.rate_limited,
+            self.sim.gearbox_trips,
+            self.sim.gearbox_hold_periods,
+        ):
+            values[f"rate_limited_periods_{name}"] = int(limited)
+            values[f"gearbox_trips_{name}"] = int(trips)
+            values[f"gearbox_hold_periods_{name}"] = int(held)
+        values["gearbox_trips"] = int(self.sim.gearbox_trips.sum())
+        values["axes_in_gearbox_hold"] = sum(mode is DriveMode.GEARBOX_HOLD for mode in self.sim.drive_state)
         values["hold_periods"] = self.sim.hold_periods
         values["command_timeouts"] = self.sim.command_timeouts
         values["republished_states"] = self.republished_states
@@ -369,7 +390,10 @@ class SimulatorNode(Node):
         counters = self.counters()
         if level is None:
             troubled = (
-                counters["rejected_messages"] or self.sim.saturations.any() or self.sim.command_timeouts
+                counters["rejected_messages"]
+                or self.sim.saturations.any()
+                or self.sim.command_timeouts
+                or counters["gearbox_trips"]
             )
             level = WARN if troubled else OK
         self._diagnostics_pub.publish(diagnostics_msg(self.sim.time_s, NODE_NAME, counters, level, message))

@@ -38,7 +38,19 @@ periods apply that. In realtime mode a hold period bypasses the FIFO (the drive'
 the first command after a hold refills it with the torque the drives last applied, so a
 resumed command stream again reaches the plant d periods after its first command.
 :attr:`Simulator.applied_torque` is what the drives applied over the last period (the command
-that came out of the FIFO, saturated); saturation is counted on it.
+that came out of the FIFO, saturated, rate-limited); saturation is counted on it.
+
+Drive protection (``drive.*``, :mod:`fjrc_sim.drive`, the last stage of every period): a
+torque-rate limit per axis on what the drives apply (the FIFO's output or a hold torque, after
+saturation), and a gearbox trip per axis when the true elastic torque |K (theta - q)| passes a
+limit below the divergence bound. A tripped axis's drive applies the motor hold above, at the
+plant's own state (fjrc_sim.drive says why), toward where its motor was at the trip, whatever the
+commands say, until the elastic torque is back below a fraction of the limit and the commands
+have been within limits for ``drive.recovery_periods``; then it follows them again.
+:attr:`Simulator.drive_state` says which axes hold, :attr:`Simulator.drive_events` what the last
+period tripped or recovered; :attr:`Simulator.rate_limited`, :attr:`Simulator.gearbox_trips` and
+:attr:`Simulator.gearbox_hold_periods` count. So a loop driven unstable meets the drives' limits
+before the divergence stop.
 """
 
 from __future__ import annotations
@@ -59,6 +71,7 @@ from fjrc_msgs_bridge.parameters import (
     config_dir,
     load_parameter_files,
 )
+from fjrc_sim.drive import Drive, DriveEvent, DriveLimits, DriveMode
 from fjrc_sim.friction import FrictionModel
 from fjrc_sim.modes import (
     RK4_ACCURATE_OMEGA_H,
@@ -133,6 +146,7 @@ class SimulatorConfig:
     realtime_thread_priority: int  # realtime mode: SCHED_FIFO priority of the node's threads, 0 = none
     sensors: SensorSettings  # what the drives report (fjrc_sim.sensors); exact by default
     actuation_delay_periods: int  # a command is applied this many periods after it is given
+    drive: DriveLimits = DriveLimits.none()  # the drives' rate limit and gearbox trip (fjrc_sim.drive)
 
     @property
     def control_period_ns(self) -> int:
@@ -183,6 +197,7 @@ class SimulatorConfig:
             realtime_thread_priority=read.integer("realtime_thread_priority", minimum=0, maximum=99),
             sensors=SensorSettings.from_parameters(read),
             actuation_delay_periods=read.integer("actuation_delay_periods", 0, minimum=0),
+            drive=DriveLimits.from_parameters(read, N_JOINTS),
         )
 
 
@@ -306,8 +321,22 @@ class Simulator:
             * config.hold.bandwidth_hz
         )
         self._bounds = self._divergence_bounds()
+        plausibility = description.plausibility
+        config.drive.check(self._torque_limit, plausibility.torque_limit_factor, description.joint_names)
+        self.drive = Drive(config.drive, self._torque_limit, self._period_s)
+        self.drive_events: tuple[DriveEvent, ...] = ()  # what the last committed period tripped or recovered
+        # the divergence bounds with the elastic torque's narrowed to the gearbox limits (those
+        # that are on): a state inside them neither diverges nor trips (the limits are below)
+        self._trip_width = self._bounds[2].copy()
+        h_rows = slice(3 * N_JOINTS, 4 * N_JOINTS)
+        gearbox = config.drive.gearbox_torque_limit_nm
+        self._trip_width[h_rows] = np.where(gearbox > 0.0, gearbox, self._trip_width[h_rows])
         self.step_count = 0
         self.applied_torque = self.robot.gravity(q0)  # what the drives apply: holds the arm at rest
+        # what the next period's torque is clipped to: the torque limits, within the rate limit
+        self._low, self._high = self._negative_torque_limit, self._torque_limit
+        if self.drive.rate_limits:
+            self._low, self._high = self.drive.torque_window(self.applied_torque, self._low, self._high)
         self.saturations = np.zeros(N_JOINTS, dtype=np.int64)  # periods each joint's torque was clipped
         self.hold_periods = 0
         self.command_timeouts = 0
@@ -376,15 +405,16 @@ class Simulator:
     # -- stepping ---------------------------------------------------------------------
     def advance(self, command: np.ndarray) -> None:
         """One control period: ``command`` (6,), Nm, goes into the actuation delay's FIFO and the
-        one that comes out (``command`` itself without delay) is applied, saturated per joint."""
+        one that comes out (``command`` itself without delay) is applied, saturated per joint and
+        rate-limited, on the axes whose drive follows the commands (module docstring)."""
         resumed = self._hold_theta is not None
         self._hold_theta = None
         if not self._delay:
-            self._integrate(command)
+            self._integrate(command, command)
             return
         if resumed:  # the drives held: the resumed stream starts behind what they applied last
             self._pending = deque(self.applied_torque.copy() for _ in range(self._delay))
-        self._integrate(self._pending[0])
+        self._integrate(self._pending[0], self._pending[0])
         self._pending.popleft()
         self._pending.append(np.array(command, dtype=float))
 
@@ -404,38 +434,96 @@ class Simulator:
                 self.command_timeouts += 1
             self._hold_theta = self.measured_vector[2 * N_JOINTS : 3 * N_JOINTS].copy()
         self.hold_periods += 1
-        self._integrate(self.hold_torque())
+        self._integrate(self.hold_torque(), None)
 
     def hold_torque(self) -> np.ndarray:
-        """tau_hold of the module docstring at the measured state (before saturation), Nm."""
-        x, n = self.measured_vector, N_JOINTS
+        """tau_hold of the module docstring at the measured state (before saturation), Nm, toward
+        the realtime hold's motor positions (the motors' own where none is held)."""
+        return self._hold_torque_toward(self._hold_theta)
+
+    def _hold_torque_toward(self, target: np.ndarray | None, x: np.ndarray | None = None) -> np.ndarray:
+        """tau_hold toward ``target`` (None: the motors' own positions) at the state ``x``, by
+        default the measured one."""
+        x, n = self.measured_vector if x is None else x, N_JOINTS
         q, theta, theta_dot = x[:n], x[2 * n : 3 * n], x[3 * n :]
-        target = theta if self._hold_theta is None else self._hold_theta
+        if target is None:
+            target = theta
         return (
             self.robot.gravity(q)
             + self._hold_stiffness * (target - theta)
             - self._hold_damping * theta_dot
         )
 
-    def _integrate(self, torque: np.ndarray) -> None:
+    def _protective_hold_torque(self, target: np.ndarray) -> np.ndarray:
+        """tau_hold of a tripped drive (fjrc_sim.drive) at the plant's own state: a drive's position
+        and velocity loop runs on its motor encoder many times per control period, with none of the
+        lag of the 1 kHz velocity estimate it reports (sensors.*); that lag at the wrist's elastic
+        modes would make the hold's damping feed them."""
+        return self._hold_torque_toward(target, self.plant.state_vector)
+
+    @property
+    def drive_state(self) -> tuple[DriveMode, ...]:
+        """Each axis's drive mode (fjrc_sim.drive): following the commands or in its protective hold."""
+        return self.drive.modes
+
+    @property
+    def rate_limited(self) -> np.ndarray:
+        """(6,) periods each axis's applied torque was clipped by its torque-rate limit."""
+        return self.drive.rate_limited
+
+    @property
+    def gearbox_trips(self) -> np.ndarray:
+        """(6,) gearbox trips of each axis."""
+        return self.drive.gearbox_trips
+
+    @property
+    def gearbox_hold_periods(self) -> np.ndarray:
+        """(6,) periods each axis's drive was in its protective hold."""
+        return self.drive.gearbox_hold_periods
+
+    def _integrate(self, torque: np.ndarray, command: np.ndarray | None) -> None:
+        """One period applying ``torque`` (the FIFO's output, or the realtime hold's torque with
+        ``command`` None) through the drives: their protective hold, saturation, rate limit."""
         if self._diverged is not None:
             raise SimulationDiverged(f"the simulation diverged earlier ({self._diverged}); it cannot advance")
-        clipped = np.minimum(np.maximum(torque, self._negative_torque_limit), self._torque_limit)
-        saturated = clipped != torque
-        if saturated.any():
-            self.saturations += saturated
+        drive = self.drive
+        if drive.any_holding:  # the tripped axes apply their own hold toward where they tripped
+            torque = np.where(drive.holding, self._protective_hold_torque(drive.hold_theta), torque)
+        # saturation and the rate limit at once (the drive's window); told apart only if they clip
+        clipped = np.minimum(np.maximum(torque, self._low), self._high)
+        if (clipped != torque).any():
+            saturated = np.minimum(np.maximum(torque, self._negative_torque_limit), self._torque_limit)
+            clipped_by_limits = saturated != torque
+            if clipped_by_limits.any():
+                self.saturations += clipped_by_limits
+            if drive.rate_limits:
+                drive.count_rate_limited(clipped, saturated)
         # the state vector alone: a PlantState (four arrays and an object) only if it is needed
         before = self.plant.state_vector.copy()
         self.plant.advance(clipped, self._period_s, self.integrator.substeps)
-        reason = self._check_state()
-        if reason is not None:
-            self._diverged = f"t = {(self.step_count + 1) * self._period_s:.3f} s: {reason}"
-            self.plant.state = PlantState.from_vector(before)
-            raise SimulationDiverged(self._diverged)
+        checked = self._bounds[0] @ self.plant.state_vector
+        deviation = np.abs(checked - self._bounds[1])
+        calm = (deviation <= self._trip_width).all()  # False for NaN
+        if not calm:
+            reason = self._check_state(checked, deviation)
+            if reason is not None:
+                self._diverged = f"t = {(self.step_count + 1) * self._period_s:.3f} s: {reason}"
+                self.plant.state = PlantState.from_vector(before)
+                raise SimulationDiverged(self._diverged)
         self.applied_torque = clipped
         self.step_count += 1
         if not self._exact_sensors:
             self.sensors.measure(self.plant.state_vector)
+        if drive.rate_limits:
+            limits = self._negative_torque_limit, self._torque_limit
+            self._low, self._high = drive.torque_window(clipped, *limits)
+        if drive.any_holding or not calm:  # a trip or a recovery to decide
+            n = N_JOINTS
+            # an axis that trips holds its motor where it is, or where the realtime hold holds it
+            targets = self.plant.state_vector[2 * n : 3 * n] if self._hold_theta is None else self._hold_theta
+            self.drive_events = drive.after_period(self.time_s, checked[3 * n :], targets, command, clipped)
+        elif self.drive_events:
+            self.drive_events = ()
 
     # -- divergence ---------------------------------------------------------------------
     def _divergence_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -466,17 +554,16 @@ class Simulator:
         )
         return matrix, centre, half_width
 
-    def _check_state(self) -> str | None:
-        """None if the state is finite and inside its bounds, otherwise why not."""
-        matrix, centre, half_width = self._bounds
+    def _check_state(self, value: np.ndarray, deviation: np.ndarray) -> str | None:
+        """None if the state is finite and inside its bounds, otherwise why not; ``value`` is the
+        check matrix times the plant's state vector, ``deviation`` its distance from the centre."""
+        _, centre, half_width = self._bounds
         x = self.plant.state_vector
-        deviation = np.abs(matrix @ x - centre)
         if (deviation <= half_width).all():  # False for NaN
             return None
         if not np.all(np.isfinite(x)):
             return "the plant state is not finite"
         names = self.robot.description.joint_names
-        value = matrix @ x
         index = int(np.argmax(deviation - half_width))
         quantity, joint = CHECKED_QUANTITIES[index // N_JOINTS], names[index % N_JOINTS]
         return (
