@@ -76,11 +76,14 @@ def test_a_reference_away_from_the_arm_is_held_not_tracked(nominal_robot):
 @pytest.mark.ros
 def test_a_loop_driven_unstable_stops_with_a_clear_error_and_a_bag_of_everything_before(tmp_path, capfd):
     """pd_gravity with a motor stiffness 125x the tuned one: the divergence check stops the run
-    before any number turns non-finite, and the bag holds every state and command up to it."""
+    before any number turns non-finite, and the bag holds every state and command up to it. The
+    drives' gearbox protection is off here (it would hold the arm first: tests/test_drive_protection.py),
+    so that the last line of defence is the one tested."""
     scenario = tmp_path / "too_stiff.yaml"
     scenario.write_text(
         yaml.safe_dump(
             {
+                "fjrc_sim": {"ros__parameters": {"drive": {"gearbox_torque_limit_nm": 0.0}}},
                 "fjrc_controller": {
                     "ros__parameters": {"law": "pd_gravity", "pd_gravity": {"stiffness_nm_per_rad": 1.0e9}}
                 }

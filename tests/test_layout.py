@@ -66,6 +66,7 @@ ROS_FREE = (
     "fjrc_controller.experiment.latency_schedule",
     "fjrc_controller.control.margins",
     "fjrc_sim.friction",
+    "fjrc_sim.drive",
     "fjrc_sim.sensors",
     "fjrc_controller.experiment.scenario",
     "fjrc_controller.experiment.sweep.engines",
