@@ -36,6 +36,8 @@ def certificate_metrics(run: RunSeries, robot: FlexibleJointRobot) -> dict[str, 
     rows = np.array([index.get(round(stamp * 1e9), -1) for stamp in t])
     keep = rows >= 0
     t, rows = t[keep], rows[keep]
+    if t.size < 3:  # too few internals share a stamp with a recorded state (a recorder that fell behind)
+        return {"l2_gain_ratio": None, "certified_fraction": None}
     s = run.internals["s"][keep]
     tau_ro = run.internals["tau_ro"][keep]
     q, v = state_q[rows], state_v[rows]

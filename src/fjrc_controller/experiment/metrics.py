@@ -89,6 +89,8 @@ def compute_metrics(
         "torque_rate_rms_percent_max": float(np.max(rate)) if np.isfinite(rate).all() else None,
         "rejected_messages": int(sum(rejected.values())),
         "rejected_by_kind": rejected,
+        # recorded state messages left out of the series (another node's malformed ones), per topic
+        "rejected_recorded_states": run.rejected_states,
         "counters": run.counters,
         "bag": str(run.bag),
         "bag_damage": run.damage,

@@ -23,6 +23,7 @@ from fjrc_controller.recording.bag_reader import read_bag
 from fjrc_controller.recording.schema import message_class
 from fjrc_controller.trajectory.reference import SplineReference, reference_from_knots
 from fjrc_msgs_bridge.diagnostics import counters_from_msg, status_messages_from_msg
+from fjrc_msgs_bridge.errors import MessageRejected
 from fjrc_msgs_bridge.internals import internals_from_msg
 from fjrc_msgs_bridge.joint_state import JointStateDecoder
 from fjrc_msgs_bridge.parameters import config_dir, load_parameter_files
@@ -59,6 +60,8 @@ class RunSeries:
     measured_t_s: np.ndarray | None = None
     measured_q: np.ndarray | None = None
     measured_v: np.ndarray | None = None
+    # recorded state messages the decoder refused (another node's malformed ones), per topic
+    rejected_states: dict[str, int] = field(default_factory=dict)
 
     def controller_view(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t_s, q, v) of the link states the controller was given (/joint_states)."""
@@ -76,11 +79,18 @@ def _decode(messages, type_name: str):
     return [deserialize_message(m.data, cls) for m in messages]
 
 
-def _states(bag, topic: str, decoder: JointStateDecoder) -> list:
+def _states(bag, topic: str, decoder: JointStateDecoder, rejected: dict[str, int]) -> list:
     """The JointStates of ``topic``, one per stamp (the last), in stamp order: the simulator
-    re-publishes its initial state until the first command."""
+    re-publishes its initial state until the first command. A message the decoder refuses (another
+    node's malformed one, as the controller refused it during the run) is left out and counted in
+    ``rejected[topic]``."""
     unique = {}
-    for sample in (decoder.decode(m) for m in _decode(bag.of_topic(topic), "sensor_msgs/msg/JointState")):
+    for message in _decode(bag.of_topic(topic), "sensor_msgs/msg/JointState"):
+        try:
+            sample = decoder.decode(message)
+        except MessageRejected:
+            rejected[topic] = rejected.get(topic, 0) + 1
+            continue
         unique[sample.stamp_ns] = sample
     return [unique[k] for k in sorted(unique)]
 
@@ -96,12 +106,13 @@ def load_run(bag_path: str | Path, robot_description: RobotDescription | None = 
     joint_topic, motor_topic = (
         (TRUE_JOINT_TOPIC, TRUE_MOTOR_TOPIC) if true_state else (MEASURED_JOINT_TOPIC, MEASURED_MOTOR_TOPIC)
     )
-    links = _states(bag, joint_topic, decoder)
-    motors = {s.stamp_ns: s for s in _states(bag, motor_topic, decoder)}
+    rejected: dict[str, int] = {}
+    links = _states(bag, joint_topic, decoder, rejected)
+    motors = {s.stamp_ns: s for s in _states(bag, motor_topic, decoder, rejected)}
     if not links:
         raise ValueError(f"{bag_path}: no {joint_topic} recorded")
     # the controller's view: decoded again only where it differs from the measured state
-    measured = _states(bag, MEASURED_JOINT_TOPIC, decoder) if true_state else None
+    measured = _states(bag, MEASURED_JOINT_TOPIC, decoder, rejected) if true_state else None
     shape = (-1, len(names))
     nan = np.full(len(names), np.nan)
     trajectories = _decode(
@@ -142,6 +153,7 @@ def load_run(bag_path: str | Path, robot_description: RobotDescription | None = 
         measured_t_s=None if measured is None else np.array([s.stamp_s for s in measured]),
         measured_q=None if measured is None else np.array([s.position for s in measured]).reshape(shape),
         measured_v=None if measured is None else np.array([s.velocity for s in measured]).reshape(shape),
+        rejected_states=rejected,
     )
 
 
