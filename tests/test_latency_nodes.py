@@ -245,3 +245,28 @@ def test_a_start_priority_is_asked_at_once_and_the_realtime_one_replaces_it(
     listener.mode_pub.publish(String(data="lockstep"))
     assert rig.spin_until(lambda: fifo_requests["fifo"] == [20, 50, 20])
     assert fifo_requests["normal"] == [] and controller.thread_priority == 20
+
+
+def test_the_realtime_drives_keep_the_newest_command_and_drop_one_overtaken(ros_context, tmp_path, rig):
+    """A command answering an older state than the one in force (overtaken on its way) is dropped and
+    counted; the command in force stays, as the ROS-free loop's drives do."""
+    sim = simulator_node(
+        ros_context, tmp_path, mode="realtime", realtime_thread_priority=0, command_timeout_s=60.0
+    )
+    try:
+        encoder = CommandEncoder(6)
+        hold = sim.sim.robot.gravity(sim.config.initial_q_rad)
+        for _ in range(5):
+            sim._on_realtime_tick()
+        newer, older = hold + 1.0, hold - 1.0
+        sim._on_command(encoder.encode(newer, 4 * PERIOD_NS))
+        sim._on_command(encoder.encode(older, 2 * PERIOD_NS))  # late: answers state 2
+        sim._on_realtime_tick()
+        assert sim.counters()["superseded_commands"] == 1
+        np.testing.assert_array_equal(sim.sim.applied_torque, newer)
+        sim._on_command(encoder.encode(older, 5 * PERIOD_NS))  # newer state: taken
+        sim._on_realtime_tick()
+        np.testing.assert_array_equal(sim.sim.applied_torque, older)
+        assert sim.counters()["superseded_commands"] == 1
+    finally:
+        sim.destroy_node()

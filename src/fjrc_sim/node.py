@@ -24,7 +24,9 @@ itself and refuses ``use_sim_time: true``.
   state already advanced past is dropped (``stale_commands``), so each state gets one command.
 - ``mode: realtime``: the node's threads run under SCHED_FIFO at ``realtime_thread_priority``
   (when the process may: else it says so and runs on), and a wall timer at the control rate
-  advances with the last command held;
+  advances with the last command held (the newest by the state it answers: one answering an older
+  state than the command in force, overtaken on its way, is dropped and counted as
+  ``superseded_commands``, and does not restart the command timeout);
   with none yet, or none for ``command_timeout_s``, the motors hold (simulator.py). Each tick
   advances sim time by exactly one period: a late tick delays sim time, it never skips.
   From the first command on, the node also measures the loop (:class:`RealtimeLoopStats`,
@@ -255,6 +257,8 @@ class SimulatorNode(Node):
 
         self.republished_states = 0
         self.stale_commands = 0
+        self.superseded_commands = 0  # realtime: answers to older states than the command in force
+        self._newest_answer_ns = -1
         self.realtime_stats: RealtimeLoopStats | None = None
         self.command_age: CommandAge | None = None
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -300,6 +304,11 @@ class SimulatorNode(Node):
                 self.get_logger().warning(f"rejected command ({error}); keeping the last good one")
             return
         if self.realtime_stats is not None:
+            if answers_ns is not None and answers_ns < self._newest_answer_ns:
+                self.superseded_commands += 1
+                return
+            if answers_ns is not None:
+                self._newest_answer_ns = answers_ns
             now_s = time.monotonic()
             self.command_age.received(*self.realtime_stats.command(answers_ns, now_s))
             self.sim.submit(command, now_s)
@@ -411,6 +420,7 @@ class SimulatorNode(Node):
         values["command_timeouts"] = self.sim.command_timeouts
         values["republished_states"] = self.republished_states
         values["stale_commands"] = self.stale_commands
+        values["superseded_commands"] = self.superseded_commands
         if self.realtime_stats is not None:
             values.update(self.realtime_stats.counters())
             values.update(self.command_age.counters())
