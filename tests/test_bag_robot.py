@@ -212,7 +212,7 @@ def test_each_tf_is_logged_right_after_its_joint_state_in_log_time_order(run_bag
 @pytest.mark.ros
 def test_metadata_lists_the_robot_topics_with_their_types_and_hashes(run_bag):
     listed = metadata_topics(run_bag)
-    counts = {}
+    counts = {name: 0 for name in listed}  # a topic may be listed with no message (a quiet publisher)
     for topic, *_ in file_records(run_bag):
         counts[topic] = counts.get(topic, 0) + 1
     assert {name: t["message_count"] for name, t in listed.items()} == counts

@@ -66,9 +66,9 @@ def setup():
     return params, nominal
 
 
-def loaded_run(reference, law: str, enabled: bool = True, overrides=None, **latency):
+def loaded_run(reference, law: str, enabled: bool = True, overrides=None, sim_overrides=None, **latency):
     controller = {"latency_tolerant.enabled": enabled, **(overrides or {})}
-    loop = ClosedLoop.from_files(law=law, controller_overrides=controller)
+    loop = ClosedLoop.from_files(law=law, controller_overrides=controller, sim_overrides=sim_overrides)
     options = LoopOptions(DURATION_S, arrives_s=ARRIVES_S, internals=None, **(latency or LOADED))
     return loop.run(reference, options)
 
@@ -138,11 +138,13 @@ def test_on_a_loaded_machine_the_loop_switches_and_keeps_tracking(reference, law
 
 
 def test_without_the_mode_the_same_schedule_diverges_or_tracks_far_worse(reference, setup):
-    """The same draws with latency_tolerant off: pd_gravity's own gains diverge, ct_hinf's and
+    """The same draws with latency_tolerant off: pd_gravity's own gains diverge (the drives' gearbox
+    protection off, which would hold the arm first: tests/test_drive_protection.py), ct_hinf's and
     singular_perturbation's stay stable but track more than 100 times worse (within a factor 2
     of the tracking-error stop)."""
     params, _ = setup
-    without = loaded_run(reference, "pd_gravity", enabled=False)
+    no_protection = {"drive.gearbox_torque_limit_nm": 0.0}
+    without = loaded_run(reference, "pd_gravity", enabled=False, sim_overrides=no_protection)
     assert without.summary.diverged
     for law in ("ct_hinf", "singular_perturbation"):
         on, off = loaded_run(reference, law), loaded_run(reference, law, enabled=False)
