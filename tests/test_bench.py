@@ -110,6 +110,7 @@ def test_realtime_loop_stats_take_an_unlabelled_command_as_the_answer_to_the_lat
 
 REPORTED_KEYS = (
     "sim_step_us_median",
+    "sim_step_us_median_practical",
     "sim_rtf",
     "controller_tick_us_median",
     "controller_tick_us_median_by_law",

@@ -37,6 +37,8 @@ from fjrc_msgs_bridge.runtime.dds import use_dds_profile, use_isolated_domain
 TARGETS = {
     "controller_tick_us_median": ("<=", 100.0),
     "sim_step_us_median": ("<=", 150.0),
+    # friction's 31 sub-steps: the simulator's period still leaves most of 1 ms to the loop
+    "sim_step_us_median_practical": ("<=", 700.0),
     "lockstep_rtf.in_process": (">=", 2.0),
     "offline_loop_rtf": (">=", 10.0),
     "lockstep_rtf.processes": (">=", 1.5),

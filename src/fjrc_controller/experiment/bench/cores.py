@@ -30,6 +30,7 @@ from fjrc_controller.experiment.bench.timing import (
     time_calls,
 )
 from fjrc_controller.experiment.idle_poll import IdlePollers
+from fjrc_controller.experiment.scenario import Condition
 from fjrc_controller.recording.bag_writer import BagWriter, qos_profile_dict
 from fjrc_controller.synthesis.inputs import NODE_NAME, default_parameter_files, resolve_inputs
 from fjrc_controller.synthesis.solver import time_one_solve
@@ -84,7 +85,20 @@ def bench_simulator(sizes: Sizes) -> dict[str, Any]:
         ivp_steps += ivp
     median_us = percentile_us(steps, 50)
     ivp_median_us = percentile_us(ivp_steps, 50)
+    # the practical condition's plant: friction (its stiff pole sets the sub-steps), encoders with
+    # noise and velocity estimates, one period of delay: the same commands
+    practical_steps: list[float] = []
+    for _ in range(sizes.repeats):
+        practical = Simulator.from_files([Condition.load("practical").path])
+        practical_substeps = practical.integrator.substeps
+        practical_steps += time_calls(
+            lambda i, sim=practical, commands=commands: sim.advance(commands[i]), sizes.sim_steps
+        )
+    practical_us = percentile_us(practical_steps, 50)
     return plant_periods(sizes) | {
+        "sim_step_us_median_practical": practical_us,
+        "sim_substeps_practical": practical_substeps,
+        "sim_step_cost_practical_vs_ideal": practical_us / median_us,
         "sim_step_us_median": median_us,
         "sim_step_us_p99": percentile_us(steps, 99),
         "sim_rtf": statistics.median(rtf),
