@@ -56,7 +56,7 @@ from fjrc_controller.experiment.closed_loop import controller_parameters, plant_
 from fjrc_controller.experiment.scenario import Condition, available_scenarios
 from fjrc_controller.synthesis.certificate import read_certificate
 from fjrc_controller.trajectory.planner import plan_from_files
-from fjrc_msgs_bridge.parameters import ParameterReader, config_dir, flatten
+from fjrc_msgs_bridge.parameters import ParameterReader, config_dir, flatten, nest
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 LAWS = ("ct_hinf", "ct_rigid", "pd_gravity", "singular_perturbation")
@@ -210,26 +210,12 @@ def search_law(evaluator: Evaluator, gains: ControllerGains, min_damping: float,
                         factors, current = candidate, score
             best = evaluator.score(with_factors(gains, law, alpha, factors))
         tried.append((alpha, factors, best))
-        if best[1] < 1.0 and best[2] >= min_damping:
-            return {
-                "alpha": alpha,
-                "factors": factors,
-                "radius": best[1],
-                "damping": best[2],
-                "tried": tried,
-                "met": True,
-            }
-    # none meets the criterion: the least unstable of those tried (friction may still damp it in the
-    # runs, which decide)
-    alpha, factors, best = min(tried, key=lambda entry: (entry[2][1], -entry[2][2]))
-    return {
-        "alpha": alpha,
-        "factors": factors,
-        "radius": best[1],
-        "damping": best[2],
-        "tried": tried,
-        "met": False,
-    }
+        met = best[1] < 1.0 and best[2] >= min_damping
+        if met:
+            break
+    else:  # none meets the criterion: the least unstable one tried (friction may still damp it in runs)
+        alpha, factors, best = min(tried, key=lambda entry: (entry[2][1], -entry[2][2]))
+    return dict(alpha=alpha, factors=factors, radius=best[1], damping=best[2], tried=tried, met=met)
 
 
 Cutoff = tuple[float, ...]  # the link filter's cut-offs, Hz: one for every axis, or one per axis; 0 = none
@@ -295,25 +281,14 @@ def linear_stage(args, law: str, link_cutoff: Cutoff, setup: dict, progress) -> 
 def write_condition(path: Path, plant: dict, controller: dict) -> Path:
     """A condition file of the simulator's ``plant`` keys and the controller's ``controller`` keys."""
     document = {
-        "fjrc_sim": {"ros__parameters": nested(plant)},
-        "fjrc_controller": {"ros__parameters": nested(controller)},
+        "fjrc_sim": {"ros__parameters": nest(plant)},
+        "fjrc_controller": {"ros__parameters": nest(controller)},
     }
     path.write_text(
         "# A candidate of scripts/search_gains.py: the condition's plant, these controller gains.\n"
         + yaml.safe_dump(document, sort_keys=False)
     )
     return path
-
-
-def nested(flat: dict) -> dict:
-    tree: dict = {}
-    for key, value in flat.items():
-        *parents, leaf = key.split(".")
-        node = tree
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = value
-    return tree
 
 
 def law_score(rows: list[dict], rate_limit: float) -> tuple:
@@ -450,7 +425,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     section = {"link_velocity_cutoff_hz": cutoff_value(cutoff)}
     for name in chosen.values():
         section.update({k: v for k, v in candidates[name][2].items() if k != "link_velocity_cutoff_hz"})
-    text = yaml.safe_dump({"fjrc_controller": {"ros__parameters": nested(section)}}, sort_keys=False)
+    text = yaml.safe_dump({"fjrc_controller": {"ros__parameters": nest(section)}}, sort_keys=False)
     print(text)
     if args.out:
         args.out.write_text(text)

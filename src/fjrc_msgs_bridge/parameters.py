@@ -42,6 +42,21 @@ def flatten(tree: Mapping[str, Any], prefix: str = "", out: dict[str, Any] | Non
     return out
 
 
+def nest(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """Flat dotted parameter names as the nested mapping a parameter file writes (:func:`flatten`'s
+    inverse); a name that is both a value and a group is a ParameterError."""
+    tree: dict[str, Any] = {}
+    for name, value in flat.items():
+        *parents, leaf = name.split(".")
+        node = tree
+        for part in parents:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ParameterError(f"parameter {name!r}: {part!r} is a value and a group")
+        node[leaf] = value
+    return tree
+
+
 def load_parameter_files(paths: Iterable[str | os.PathLike], node_name: str) -> dict[str, Any]:
     """Merge ROS 2 ``--params-file`` YAML files the way rcl applies them to one node.
 

@@ -59,7 +59,7 @@ from fjrc_controller.experiment.sweep.spec import TrajectoryStart, trajectory_pa
 from fjrc_controller.experiment.sweep.worker import REFERENCE_PUBLISHED_S
 from fjrc_controller.trajectory.planner import NODE_NAME as TRAJECTORY_NODE
 from fjrc_controller.trajectory.planner import PlannedTrajectory, plan
-from fjrc_msgs_bridge.parameters import ParameterError, ParameterReader
+from fjrc_msgs_bridge.parameters import ParameterError, ParameterReader, nest
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 
 PRACTICAL = "practical"
@@ -111,18 +111,6 @@ class AblationCase:
     condition: str  # the condition file's path
     scenario: str
     law: str
-
-
-def _nested(flat: Mapping[str, Any]) -> dict[str, Any]:
-    """``{"a.b": 1}`` as ``{"a": {"b": 1}}``: how the project's parameter files are written."""
-    tree: dict[str, Any] = {}
-    for key, value in flat.items():
-        *parents, leaf = key.split(".")
-        node = tree
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = value
-    return tree
 
 
 def ablation_rows(
@@ -183,7 +171,7 @@ def _write_row(
         "# (fjrc_controller/experiment/ablation.py); fjrc-run --conditions <this file> runs it.\n"
     )
     document = {
-        node: {"ros__parameters": _nested(values)}
+        node: {"ros__parameters": nest(values)}
         for node, values in (("fjrc_sim", plant), ("fjrc_controller", controller))
     }
     path.write_text(header + yaml.safe_dump(document, sort_keys=False))

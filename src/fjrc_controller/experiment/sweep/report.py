@@ -62,7 +62,7 @@ from fjrc_controller.experiment.sweep.spec import trajectory_parameters
 from fjrc_controller.experiment.sweep.variables import Catalogue, speed_scale_of, trajectory_overrides
 from fjrc_controller.experiment.sweep.worker import config_digest
 from fjrc_controller.trajectory.planner import NODE_NAME as TRAJECTORY_NODE
-from fjrc_msgs_bridge.parameters import ParameterError, ParameterReader, load_parameter_files
+from fjrc_msgs_bridge.parameters import ParameterError, ParameterReader, load_parameter_files, nest
 from fjrc_sim.robot import FlexibleJointRobot, RobotDescription
 from fjrc_sim.simulator import NODE_NAME as SIM_NODE
 from fjrc_sim.simulator import read_configuration
@@ -88,20 +88,6 @@ def _flat(tree: Mapping, prefix: str = "") -> dict[str, Any]:
         else:
             flat[name] = value
     return flat
-
-
-def _nested(flat: Mapping[str, Any]) -> dict[str, Any]:
-    """Flat dotted parameter names as the nested mapping a parameter file writes."""
-    tree: dict[str, Any] = {}
-    for name, value in flat.items():
-        *parents, leaf = name.split(".")
-        node = tree
-        for part in parents:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise ParameterError(f"parameter {name!r}: {part!r} is a value and a group")
-        node[leaf] = value
-    return tree
 
 
 class SweepPlants:
@@ -135,7 +121,7 @@ class SweepPlants:
         blocks[SIM_NODE].update(self.catalogue.plant_overrides(values, self.base_plant))
         blocks[TRAJECTORY_NODE].update(trajectory_overrides(self.trajectory, speed_scale_of(values)))
         blocks[CONTROLLER_NODE]["law"] = law
-        return {node: {"ros__parameters": _nested(flat)} for node, flat in blocks.items() if flat}
+        return {node: {"ros__parameters": nest(flat)} for node, flat in blocks.items() if flat}
 
 
 def _mm(value: float) -> str:
