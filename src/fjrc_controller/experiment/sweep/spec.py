@@ -3,7 +3,7 @@
 A spec is a YAML mapping::
 
     laws: [ct_hinf, ct_rigid]      # built-in laws, or a law class of one's own as package.module:Class
-    conditions: [ideal]            # optional, [ideal] by default (the only plant so far)
+    conditions: [ideal]            # optional, [ideal] by default (the only condition a sweep runs)
     scenario: nominal              # optional: the plant and law files runs start from (config/scenarios/)
     sampler: sobol                 # sobol (default) | lhs (scipy.stats.qmc, scrambled) | grid
     samples: 1000                  # sobol and lhs; a grid has the product of its points
@@ -67,9 +67,9 @@ from fjrc_sim.simulator import read_configuration
 SAMPLERS = ("sobol", "lhs", "grid")
 DISTRIBUTIONS = ("uniform", "normal", "log_uniform")
 CONDITIONS = ("ideal",)
-# conditions a sweep will have once their plant exists: refused with what is missing
+# conditions of config/conditions/ that a sweep does not run: refused with where to run them
 PLANNED_CONDITIONS = {
-    "practical": "the practical plant (friction, encoder resolution and noise) does not exist yet"
+    "practical": "sweeps run the ideal condition only; fjrc-report --conditions practical runs this one"
 }
 OVERRIDE_NODES = ("simulator", "controller", "trajectory")
 TOP_LEVEL = (
