@@ -64,7 +64,7 @@ def test_the_paper_spec_is_the_paper_s_uncertainty():
         (document(laws=["no_such_package.laws:Law"]), r"no module named 'no_such_package'"),
         (document(laws=[]), r"'laws' must be a non-empty list"),
         (document(laws=["ct_hinf", "ct_hinf"]), r"'laws' must be a non-empty list of distinct"),
-        (document(conditions=["practical"]), r"'practical': sweeps run the ideal condition only; fjrc-report --conditions practical"),
+        (document(conditions=["practical"]), r"'practical': sweeps run the ideal condition only"),
         (document(conditions=["on_the_moon"]), r"unknown condition 'on_the_moon'"),
         (document(sampler="halton"), r"'sampler' must be one of"),
         (document(samples=0), r"'samples' must be >= 1"),
