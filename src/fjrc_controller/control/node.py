@@ -315,7 +315,9 @@ class ControllerNode(Node):
             self._command_pub.publish(self._last_command)
             self.commands_sent += 1
             return
-        measured = self.loop_mode != "lockstep"
+        # a loop whose simulator has not said realtime (lockstep, or not yet known) measures nothing:
+        # a lockstep run stays a function of its states alone
+        measured = self.loop_mode == "realtime"
         arrived_s = time.monotonic() if measured else 0.0
         self._last_tick_stamp_ns = link.stamp_ns
         stamp_s = link.stamp_s
@@ -380,7 +382,7 @@ class ControllerNode(Node):
             "sched_fifo_priority": self.fifo_priority,
             **self.rejected,
         }
-        if self.loop_mode != "lockstep":
+        if self.loop_mode == "realtime":
             counters.update(self.state_age.counters())
         counters.update(self.supervisor.latency.counters())
         from_drive = time.monotonic() - self._drive_report_s <= DRIVE_REPORT_TIMEOUT_S

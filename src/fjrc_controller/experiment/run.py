@@ -467,8 +467,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = time.monotonic()
     if not args.in_process:
         # SIGTERM takes the same way out as Ctrl-C: every node stopped, the bag finished
-        # (in-process, run_in_process handles both)
+        # (in-process, run_in_process handles both). SIGINT too, explicitly: a process started in the
+        # background by a non-interactive shell inherits SIGINT ignored, and Python then keeps it so
         signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+        signal.signal(signal.SIGINT, _raise_keyboard_interrupt)
     try:
         with IdlePollers() if args.idle_poll else contextlib.nullcontext():
             if args.in_process:
