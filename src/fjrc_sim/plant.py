@@ -45,7 +45,7 @@ about half of it.
 
 With friction
 -------------
-tau_f(theta') is nonlinear, so the motor equation is no longer linear in the work vector and
+tau_f(theta') is nonlinear, so the motor equation is not linear in the work vector and
 the matrix form above does not hold: with non-zero friction the numpy form takes classic RK4 on
 :meth:`FlexibleJointPlant.derivative`, the textbook form's cost (it is the reference; the 1 kHz
 path is the compiled one). Friction also changes how many sub-steps RK4 needs: near

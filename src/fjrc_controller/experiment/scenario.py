@@ -26,7 +26,7 @@ from fjrc_msgs_bridge.parameters import ParameterError, config_dir, load_paramet
 
 NODE_NAMES = ("fjrc_recorder", "fjrc_sim", "fjrc_trajectory", "fjrc_controller")
 CONDITION_NODE_NAMES = ("fjrc_sim", "fjrc_controller")  # the blocks a condition file may have
-IDEAL = "ideal"  # the condition of today's plant: exact states, no friction beyond D, no delay
+IDEAL = "ideal"  # the default condition: exact states, no friction beyond D, no delay
 
 SETTLE_AFTER_REFERENCE_S = 1.0  # s: a run goes on this long after its reference ends (fjrc-run, fjrc-sweep)
 
