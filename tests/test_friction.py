@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 import pytest
-from support.plant_rounding import jacobian
-from support.tolerances import DESIRED_TORQUE_ROUNDINGS, gamma, rigid_body_magnitudes
+from support.plant_rounding import jacobian, period_rounding
+from support.tolerances import gamma
 
 from fjrc_msgs_bridge.parameters import ParameterError
 from fjrc_sim.friction import FrictionModel
@@ -249,60 +249,6 @@ def test_kernel_takes_friction_only_when_there_is_some(nominal_robot):
 # -- compiled against numpy ----------------------------------------------------------------------
 
 
-def friction_rounding(model: FrictionModel, w: np.ndarray) -> np.ndarray:
-    """A bound on the rounding of tau_f(w) (Nm, (6,)): 32 roundings on each term (as in
-    test_torque_follows_its_formula), exp's argument error carried by its slope."""
-    ratio = w / model.stribeck_velocity_rad_s
-    stribeck = (model.static_nm - model.coulomb_nm) * np.exp(-(ratio * ratio))
-    sign = np.abs(np.tanh(w / model.sign_velocity_rad_s))
-    viscous = model.viscous_nm_s_per_rad * np.abs(w)
-    return gamma(32) * ((model.coulomb_nm + stribeck * (1.0 + ratio * ratio)) * sign + viscous)
-
-
-def period_rounding_with_friction(plant: FlexibleJointPlant, step, x, tau, substeps) -> np.ndarray:
-    """How far one computed period (``substeps`` RK4 sub-steps from x) may be from the exact RK4
-    period, per entry of x: support.plant_rounding.period_rounding's account (each stage's own
-    rounding, the earlier stages' errors and the stage points' rounding carried by |df/dx|, each
-    sub-step's error carried by the next sub-steps' Jacobian), on the plant with friction: its
-    derivative and slopes include tau_f, the motor's own error its rounding."""
-    robot, n = plant.robot, 6
-    h = PERIOD_S / substeps
-    k, d, j = robot.stiffness_nm_per_rad, robot.motor_damping_nm_s_per_rad, robot.reflected_inertia_kg_m2
-
-    def one_step(z):
-        y = np.array(z)
-        step.advance(y, tau, h, 1)
-        return y
-
-    phi = np.abs(jacobian(one_step, x))
-    slope = np.abs(jacobian(lambda z: plant.derivative(z, tau), x))
-    error, y = np.zeros(4 * n), np.array(x)
-    for _ in range(substeps):
-        stages, point = [], y
-        for weight in (0.5, 0.5, 1.0, None):
-            stages.append(plant.derivative(point, tau))
-            if weight is not None:
-                point = y + weight * h * stages[-1]
-        magnitude = sum(w * np.abs(stage) for w, stage in zip((1, 2, 2, 1), stages)) / 6
-        q, v, theta, theta_dot = np.split(np.abs(y), 4)
-        spring = k * (theta + q)
-        forces = spring + rigid_body_magnitudes(robot.model, y[:n], v, stages[0][n : 2 * n])
-        link = np.abs(np.linalg.inv(robot.mass_matrix(y[:n]))) @ (gamma(DESIRED_TORQUE_ROUNDINGS) * forces)
-        friction = np.abs(plant.friction.torque(y[3 * n :]))
-        motor = (gamma(6) * (np.abs(tau) + d * theta_dot + spring + friction) + friction_rounding(
-            plant.friction, y[3 * n :])) / j
-        own = np.concatenate((np.zeros(n), link, np.zeros(n), motor))
-        stage_errors = [own]
-        for weight, stage in zip((0.5, 0.5, 1.0), stages):
-            rounded = gamma(2) * (np.abs(y) + weight * h * np.abs(stage))
-            stage_errors.append(own + slope @ (weight * h * stage_errors[-1] + rounded))
-        local = gamma(16) * (np.abs(y) + h * magnitude)
-        local += h * sum(w * e for w, e in zip((1, 2, 2, 1), stage_errors)) / 6
-        error = phi @ error + local
-        y = one_step(y)
-    return error
-
-
 def test_compiled_period_with_friction_matches_numpy(simulator):
     """One period of the simulator's sub-steps from 12 random states, half of them with motors
     inside the smooth sign's width (|theta'| < 3 w_eps, where tau_f is steepest) and torques
@@ -312,7 +258,6 @@ def test_compiled_period_with_friction_matches_numpy(simulator):
     model = simulator.config.friction
     rng = np.random.default_rng(7)
     limit = robot.description.drives.torque_limit_nm
-    step = compiled_step(robot, model)
     for i in range(12):
         q = rng.uniform(robot.lower_limit_rad * 0.8, robot.upper_limit_rad * 0.8)
         h = robot.gravity(q) + rng.uniform(-0.1, 0.1, 6) * limit
@@ -326,7 +271,7 @@ def test_compiled_period_with_friction_matches_numpy(simulator):
         reference = FlexibleJointPlant(robot, start, "numpy", model)
         compiled.advance(tau, PERIOD_S, substeps)
         reference.advance(tau, PERIOD_S, substeps)
-        bound = period_rounding_with_friction(reference, step, start.as_vector(), tau, substeps)
+        bound, _ = period_rounding(robot, start.as_vector(), tau, PERIOD_S, substeps, friction=model)
         difference = np.abs(compiled.state_vector - reference.state_vector)
         assert np.all(difference <= 2.0 * bound), (i, np.max(difference / bound))
         moved = np.abs(reference.state_vector - start.as_vector())

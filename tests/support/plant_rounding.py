@@ -24,21 +24,40 @@ from collections.abc import Callable
 
 import numpy as np
 
+from fjrc_sim.friction import FrictionModel
 from fjrc_sim.plant import FlexibleJointPlant, PlantState, compiled_step
 from fjrc_sim.robot import FlexibleJointRobot
 from fjrc_sim.simulator import Simulator
 from support.tolerances import DESIRED_TORQUE_ROUNDINGS, gamma, rigid_body_magnitudes
 
-_STEPS: dict[int, tuple[FlexibleJointRobot, object]] = {}
+_STEPS: dict[tuple[int, int], tuple] = {}
 
 
-def advanced(robot: FlexibleJointRobot, x: np.ndarray, tau: np.ndarray, duration_s: float, substeps: int):
+def advanced(
+    robot: FlexibleJointRobot,
+    x: np.ndarray,
+    tau: np.ndarray,
+    duration_s: float,
+    substeps: int,
+    friction: FrictionModel | None = None,
+):
     """x advanced by ``duration_s`` under ``tau``: the compiled step (the same RK4), on a copy."""
-    if id(robot) not in _STEPS:
-        _STEPS[id(robot)] = (robot, compiled_step(robot))  # the robot kept: its id stays its own
+    key = (id(robot), id(friction))
+    if key not in _STEPS:  # the robot and the friction kept: their ids stay their own
+        _STEPS[key] = (robot, friction, compiled_step(robot, friction))
     y = np.array(x, dtype=float)
-    _STEPS[id(robot)][1].advance(y, np.ascontiguousarray(tau, dtype=float), duration_s, substeps)
+    _STEPS[key][2].advance(y, np.ascontiguousarray(tau, dtype=float), duration_s, substeps)
     return y
+
+
+def friction_rounding(model: FrictionModel, w: np.ndarray) -> np.ndarray:
+    """A bound on the rounding of tau_f(w) (Nm, (6,)): 32 roundings on each term, exp's argument
+    error carried by its slope."""
+    ratio = w / model.stribeck_velocity_rad_s
+    stribeck = (model.static_nm - model.coulomb_nm) * np.exp(-(ratio * ratio))
+    sign = np.abs(np.tanh(w / model.sign_velocity_rad_s))
+    viscous = model.viscous_nm_s_per_rad * np.abs(w)
+    return gamma(32) * ((model.coulomb_nm + stribeck * (1.0 + ratio * ratio)) * sign + viscous)
 
 
 def jacobian(step: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
@@ -58,15 +77,17 @@ def period_rounding(
     period_s: float,
     substeps: int,
     torque_error: np.ndarray | float = 0.0,
+    friction: FrictionModel | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(e, Phi): the rounding e (24,) of one period from x under tau (module docstring), and the
     period's Jacobian Phi (24, 24), the sub-step's to the power of the sub-steps (taken at x: the
-    state moves little within a period)."""
+    state moves little within a period). With ``friction`` the plant's derivative and slopes include
+    tau_f, and the motor's own error its magnitude (one more rounding) and its rounding."""
     n = robot.model.nv
     h = period_s / substeps
     k, d, j = robot.stiffness_nm_per_rad, robot.motor_damping_nm_s_per_rad, robot.reflected_inertia_kg_m2
-    step = jacobian(lambda z: advanced(robot, z, tau, h, 1), x)
-    reference = FlexibleJointPlant(robot, PlantState.from_vector(x), "numpy")
+    step = jacobian(lambda z: advanced(robot, z, tau, h, 1, friction), x)
+    reference = FlexibleJointPlant(robot, PlantState.from_vector(x), "numpy", friction)
     slope = np.abs(jacobian(lambda z: reference.derivative(z, tau), x))  # |df/dx|, taken at x
     error = np.zeros(4 * n)
     for _ in range(substeps):
@@ -82,7 +103,13 @@ def period_rounding(
         forces = spring + rigid_body_magnitudes(robot.model, y[:n], v, stages[0][n : 2 * n])
         inverse = np.abs(np.linalg.inv(robot.mass_matrix(y[:n])))
         link = inverse @ (gamma(DESIRED_TORQUE_ROUNDINGS) * forces)
-        motor = (gamma(5) * (np.abs(tau) + d * theta_dot + spring) + torque_error) / j
+        if friction is None:
+            motor = (gamma(5) * (np.abs(tau) + d * theta_dot + spring) + torque_error) / j
+        else:
+            w = y[3 * n :]
+            tau_f = np.abs(friction.torque(w))
+            motor = gamma(6) * (np.abs(tau) + d * theta_dot + spring + tau_f) + friction_rounding(friction, w)
+            motor = (motor + torque_error) / j
         own = np.concatenate((np.zeros(n), link, np.zeros(n), motor))
         # each stage's error: its own, and the previous stage's error and the stage point's
         # rounding (y + c h k, 2 roundings) through |df/dx|
