@@ -47,6 +47,22 @@ def available_conditions() -> list[str]:
     return sorted(p.stem for p in condition_dir().glob("*.yaml"))
 
 
+def _parameter_file(kind: str, name_or_path: str | Path, directory: Path, available: list[str]):
+    """(path, document) of a scenario's or a condition's file: a name of ``directory`` or a path;
+    refused, naming the available ones, if there is no such file, and if it is not a mapping."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = directory / f"{name_or_path}.yaml"
+    if not path.is_file():
+        raise ParameterError(
+            f"no {kind} {str(name_or_path)!r}: expected {path} (available: {', '.join(available)})"
+        )
+    document = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(document, dict):
+        raise ParameterError(f"{kind} {path}: not a mapping of node names")
+    return path, document
+
+
 def run_subdir(scenario: str, law: str, condition: str = IDEAL) -> Path:
     """Where a run of ``scenario`` with ``law`` under ``condition`` goes, under a runs directory:
     ``<scenario>_<law>`` for the ideal condition, ``<condition>/<scenario>_<law>`` for any other."""
@@ -62,15 +78,7 @@ class Scenario:
 
     @classmethod
     def load(cls, name_or_path: str) -> "Scenario":
-        path = Path(name_or_path)
-        if not path.suffix:
-            path = scenario_dir() / f"{name_or_path}.yaml"
-        if not path.is_file():
-            raise ParameterError(
-                f"no scenario {name_or_path!r}: expected {path} "
-                f"(available: {', '.join(available_scenarios())})"
-            )
-        document = yaml.safe_load(path.read_text()) or {}
+        path, document = _parameter_file("scenario", name_or_path, scenario_dir(), available_scenarios())
         unknown = sorted(set(document) - set(NODE_NAMES))
         if unknown:
             raise ParameterError(
@@ -90,17 +98,7 @@ class Condition:
         """A condition by name (``config/conditions/<name>.yaml``) or by path; refused, naming the
         available ones, if there is no such file, and if it has blocks for other nodes than
         :data:`CONDITION_NODE_NAMES` or a block without ``ros__parameters``."""
-        path = Path(name_or_path)
-        if not path.suffix:
-            path = condition_dir() / f"{name_or_path}.yaml"
-        if not path.is_file():
-            raise ParameterError(
-                f"no condition {str(name_or_path)!r}: expected {path} "
-                f"(available: {', '.join(available_conditions())})"
-            )
-        document = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(document, dict):
-            raise ParameterError(f"condition {path}: not a mapping of node names")
+        path, document = _parameter_file("condition", name_or_path, condition_dir(), available_conditions())
         unknown = sorted(str(key) for key in set(document) - set(CONDITION_NODE_NAMES))
         if unknown:
             raise ParameterError(
