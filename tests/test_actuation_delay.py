@@ -91,6 +91,18 @@ def test_saturation_is_counted_when_the_torque_is_applied():
     assert simulator.saturations.sum() == 1
 
 
+def submit_each(simulator, commands, t: float) -> tuple[list[np.ndarray], float]:
+    """Realtime: each command submitted at wall time t and a period run, t one period later each;
+    the torques the drives applied, and the time after the last."""
+    applied = []
+    for command in commands:
+        simulator.submit(command, t)
+        simulator.advance_realtime(t)
+        applied.append(simulator.applied_torque.copy())
+        t += PERIOD_S
+    return applied, t
+
+
 def test_realtime_commands_pass_through_the_fifo_and_a_hold_restarts_it():
     """Realtime, d = 2: before any command the drives hold (no FIFO); the first command given
     drives the plant two periods later, the periods between apply the last hold torque; a
@@ -105,12 +117,7 @@ def test_realtime_commands_pass_through_the_fifo_and_a_hold_restarts_it():
     assert simulator.hold_periods == 3
     last_hold = simulator.applied_torque.copy()
     given = commands(simulator, 4, seed=1)
-    applied = []
-    for command in given:
-        simulator.submit(command, t)
-        simulator.advance_realtime(t)
-        applied.append(simulator.applied_torque.copy())
-        t += PERIOD_S
+    applied, t = submit_each(simulator, given, t)
     assert simulator.hold_periods == 3
     np.testing.assert_array_equal(np.array(applied), np.array([last_hold, last_hold, given[0], given[1]]))
     # the stream stops: after the timeout the drives hold, their own torque at once (not the
@@ -125,12 +132,7 @@ def test_realtime_commands_pass_through_the_fifo_and_a_hold_restarts_it():
     np.testing.assert_array_equal(simulator.applied_torque, hold_torque)
     last_hold = simulator.applied_torque.copy()
     resumed = commands(simulator, 3, seed=2)
-    applied = []
-    for command in resumed:
-        simulator.submit(command, t)
-        simulator.advance_realtime(t)
-        applied.append(simulator.applied_torque.copy())
-        t += PERIOD_S
+    applied, t = submit_each(simulator, resumed, t)
     np.testing.assert_array_equal(np.array(applied), np.array([last_hold, last_hold, resumed[0]]))
     np.testing.assert_array_equal(np.array(simulator.pending_commands), resumed[1:])
 

@@ -13,6 +13,7 @@ import re
 import numpy as np
 import pytest
 import yaml
+from support.moves import push_in_realtime
 
 from fjrc_controller.experiment.ablation import planned_run
 from fjrc_controller.experiment.closed_loop import ClosedLoop
@@ -253,12 +254,7 @@ def test_a_trip_in_the_realtime_hold_keeps_its_target_and_recovers_only_on_comma
     simulator = Simulator.from_files(
         overrides={"mode": "realtime", "command_timeout_s": 0.05, "drive.gearbox_torque_limit_nm": gearbox}
     )
-    push = np.array([2000.0, 3000.0, 1500.0, 200.0, 200.0, 100.0])
-    now = 0.0
-    for _ in range(300):
-        simulator.submit(simulator.robot.gravity(simulator.state.q) + push, now)
-        simulator.advance_realtime(now)
-        now += 1e-3
+    now = push_in_realtime(simulator)
     assert not simulator.gearbox_trips.any()
     now += 0.05
     for _ in range(3000):  # no commands: the realtime hold

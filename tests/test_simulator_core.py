@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from support.moves import push_in_realtime
 from support.plant_rounding import gravity_command, rest_drift_bound, simulator_rest_bound
 
 from fjrc_msgs_bridge.parameters import ParameterError, config_dir
@@ -165,12 +166,7 @@ def test_hold_stops_a_moving_arm_and_keeps_the_motors_where_it_began():
     """From about 2 rad/s: after 3 s of hold everything is still (1e-6 rad/s), the motors are back
     at the held angles (1e-8 rad) and the links within 5 mrad of where the hold began."""
     simulator = realtime_simulator()
-    push = np.array([2000.0, 3000.0, 1500.0, 200.0, 200.0, 100.0])
-    now = 0.0
-    for _ in range(300):
-        simulator.submit(simulator.robot.gravity(simulator.state.q) + push, now)
-        simulator.advance_realtime(now)
-        now += 1e-3
+    now = push_in_realtime(simulator)
     simulator.advance_realtime(now + 0.05)
     held, q_at_hold = simulator.hold_theta, simulator.state.q
     assert held is not None and np.max(np.abs(simulator.state.v)) > 1.0
